@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# One-step set-up: system libraries Open3D/pyrealsense2 need headless, then .venv with pinned packages.
+# Idempotent: a second run with unchanged requirements does nothing (a stamp file records the hash).
+set -euo pipefail
+cd "$(dirname "$0")"
+
+APT_PACKAGES="libusb-1.0-0 libgl1 libegl1 libx11-6 libudev1 libidn2-0 libgomp1 chromium"
+missing=""
+for p in $APT_PACKAGES; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  echo "setup: installing system packages:$missing"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
+fi
+
+PY="${PYTHON:-python3.11}"
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+stamp=".venv/.requirements.sha256"
+want="$(sha256sum requirements.txt | cut -d' ' -f1)"
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  exit 0
+fi
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip >/dev/null
+.venv/bin/python -m pip install -q -r requirements.txt
+echo "$want" > "$stamp"
+echo "setup: .venv ready"
