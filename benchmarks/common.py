@@ -1,0 +1,57 @@
+"""Shared bits of the benchmark scripts: machine description and the results file.
+
+Each ``benchmarks/bench_*.py`` writes ``benchmarks/results/NAME.md`` (and ``NAME.json``) through
+``write_result``; ``python benchmarks/build_benchmarks_md.py`` assembles BENCHMARKS.md from them, so
+no figure in BENCHMARKS.md is typed by hand.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import resource
+import shlex
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
+sys.path.insert(0, str(REPO))
+
+
+def machine_info() -> str:
+    mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores ({cpu}), {mem_gb:.0f} GB RAM, Python {platform.python_version()}, {platform.system()}"
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def command_line() -> str:
+    return " ".join([".venv/bin/python"] + [shlex.quote(a) for a in sys.argv])
+
+
+def write_result(name: str, title: str, body_md: str, data: dict | None = None) -> Path:
+    """Write benchmarks/results/NAME.md with the command, machine and date, plus NAME.json."""
+    from core.io import write_json_atomic, write_text_atomic
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    md = (f"## {title}\n\n- Command: `{command_line()}`\n- Machine: {machine_info()}\n- Date: {stamp}\n\n"
+          f"{body_md.strip()}\n")
+    path = RESULTS / f"{name}.md"
+    write_text_atomic(path, md)
+    if data is not None:
+        write_json_atomic(RESULTS / f"{name}.json", {"command": command_line(), "machine": machine_info(),
+                                                     "date": stamp, **data})
+    return path
