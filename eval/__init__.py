@@ -1,0 +1,198 @@
+"""Evaluation: the SAFAG model's (or anyone's) part poses scored against the labels, and a report.
+
+``run(session_dir, cfg, checkpoint=None, predictions=None)`` reads gt/labels/ (and, for the model,
+gt/parts/ and gt/masks/), writes eval/scores.json, eval/report.html and, for the model,
+eval/predictions.json. Formats: docs/eval.md.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.config import config_dict
+from core.errors import ToolkitError
+from core.io import read_json, write_json_atomic, write_text_atomic
+from core.session import Session
+
+from .predictions import check_against_labels, read_predictions, write_predictions
+from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
+from .segment import part_points_from_mask, sample_points
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    n_points: int = 1024  # points per part sent to the model (the SAFAG/GAPartNet input size)
+    box_margin_m: float = 0.01  # a measured point this far outside the label's box still belongs (depth noise)
+    min_points: int = 64  # fewer segmented points than this: the frame is skipped, not guessed at
+    seed: int = 0  # point sampling
+    batch_size: int = 32  # parts per model call
+    n_gallery: int = 8  # frames drawn in the report
+    gallery_width_px: int = 640  # the drawn frames are scaled to this width
+
+
+def load_labels(session: Session) -> dict:
+    """{part name: labels/NAME.json} of every labelled part; none is an error saying what to run."""
+    d = session.gt_dir / "labels"
+    files = sorted(d.glob("*.json")) if d.is_dir() else []
+    if not files:
+        raise ToolkitError(f"{d}: no labels in this session; run `gt labels {session.root}` first "
+                           "(after `gt object` and `gt part`)")
+    labels = {}
+    for f in files:
+        lab = read_json(f, "labels file")
+        if not isinstance(lab, dict) or not isinstance(lab.get("frames"), list) or "class" not in lab:
+            raise ToolkitError(f"{f}: not a labels file (needs \"class\" and \"frames\"); re-run `gt labels`")
+        for j, fr in enumerate(lab["frames"]):
+            if "index" not in fr or "T_cp" not in fr:
+                raise ToolkitError(f"{f} [frames[{j}]]: needs \"index\" and \"T_cp\"; re-run `gt labels`")
+        labels[lab.get("part", f.stem)] = lab
+    return labels
+
+
+def part_size_m(session: Session, name: str, label: dict) -> np.ndarray:
+    if "size_m" in label:
+        return np.asarray(label["size_m"], float)
+    path = session.gt_dir / "parts" / f"{name}.json"
+    return np.asarray(read_json(path, f"part file of {name!r} (run `gt part`)")["size_m"], float)
+
+
+def mask_path(session: Session, name: str, frame: dict) -> Path:
+    if frame.get("mask"):
+        return session.root / frame["mask"]
+    return session.gt_dir / "masks" / name / f"{int(frame['index']):06d}.png"
+
+
+def read_mask(path: Path, shape) -> np.ndarray:
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise ToolkitError(f"{path}: part mask missing or unreadable; re-run `gt labels` to write the masks")
+    if m.shape[:2] != tuple(shape):
+        raise ToolkitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, the depth frames are {shape[1]}x{shape[0]}")
+    return (m if m.ndim == 2 else m[..., 0]) > 0
+
+
+def segment_all(session: Session, labels: dict, cfg: EvalConfig, progress=None):
+    """Segmented, sampled points of every visible (part, frame). Returns (items, skipped): items are
+    {"part", "class", "index", "points_c" (n_points, 3) float32, "n_segmented"}."""
+    pos = {int(f["index"]): i for i, f in enumerate(session.frames)}
+    cam = session.depth_camera
+    rng = np.random.default_rng(cfg.seed)
+    by_frame: dict[int, list] = {}
+    for name, lab in labels.items():
+        size = part_size_m(session, name, lab)
+        for f in visible_frames(lab):
+            by_frame.setdefault(int(f["index"]), []).append((name, lab["class"], f, size))
+    items, skipped = [], []
+    it = sorted(by_frame.items())
+    for idx, entries in (progress(it, "segment", len(it)) if progress else it):
+        if idx not in pos:
+            raise ToolkitError(f"{session.gt_dir / 'labels'}: labels name frame {idx}, which session.json lacks; "
+                               "re-run `gt labels`")
+        depth = session.read_depth_m(pos[idx])
+        for name, cls, f, size in entries:
+            mask = read_mask(mask_path(session, name, f), depth.shape)
+            pts, _ = part_points_from_mask(depth, mask, cam, np.asarray(f["T_cp"], float), size, cfg.box_margin_m)
+            if len(pts) < cfg.min_points:
+                skipped.append({"part": name, "class": cls, "index": idx, "n_segmented": int(len(pts)),
+                                "reason": f"{len(pts)} segmented points < min_points {cfg.min_points}"})
+                continue
+            items.append({"part": name, "class": cls, "index": idx, "n_segmented": int(len(pts)),
+                          "points_c": sample_points(pts, cfg.n_points, rng)})
+    return items, skipped
+
+
+def predict_items(items: list[dict], checkpoint, cfg: EvalConfig, progress=None) -> dict:
+    """Run the SAFAG model on every item. Returns {part: {index: T_cp (4, 4)}}."""
+    import safag
+
+    model = safag.load_model(checkpoint, device="cpu")
+    preds: dict = {}
+    batches = [items[i:i + cfg.batch_size] for i in range(0, len(items), cfg.batch_size)]
+    for batch in (progress(batches, "model", len(batches)) if progress else batches):
+        T = safag.predict_batch(model, [b["points_c"] for b in batch], [b["class"] for b in batch])
+        for b, T_cp in zip(batch, np.asarray(T, float)):
+            preds.setdefault(b["part"], {})[b["index"]] = T_cp
+    return preds
+
+
+def select_gallery(rows: list[dict], n: int) -> list[int]:
+    """Up to ``n`` frame indices spread over the scored frames, with flagged frames given up to half."""
+    idx = sorted({r["index"] for r in rows})
+    flagged = sorted({r["index"] for r in rows if r["flagged"]})
+    if not idx or n <= 0:
+        return []
+    pick = set(flagged[:: max(1, int(np.ceil(len(flagged) / max(1, n // 2))))][: n // 2])
+    rest = [i for i in idx if i not in pick]
+    k = n - len(pick)
+    if rest and k > 0:
+        pick |= {rest[int(j)] for j in np.unique(np.linspace(0, len(rest) - 1, min(k, len(rest))).round())}
+    return sorted(pick)
+
+
+def render_gallery(session: Session, labels: dict, predictions: dict, rows: list[dict], cfg: EvalConfig) -> list[dict]:
+    import cv2
+
+    from .draw import overlay
+
+    pos = {int(f["index"]): i for i, f in enumerate(session.frames)}
+    err = {(r["part"], r["index"]): r for r in rows}
+    out = []
+    for idx in select_gallery(rows, cfg.n_gallery):
+        parts, caption, flagged = [], [f"<b>frame {idx}</b>"], False
+        for name, lab in labels.items():
+            f = next((f for f in visible_frames(lab) if int(f["index"]) == idx), None)
+            if f is None:
+                continue
+            pred = predictions.get(name, {}).get(idx)
+            parts.append({"name": name, "T_cp_label": np.asarray(f["T_cp"], float), "T_cp_pred": pred,
+                          "size_m": part_size_m(session, name, lab)})
+            flagged |= is_flagged(f)
+            e = err.get((name, idx))
+            caption.append(f"{name}: {e['rot_err_deg']:.1f}&deg; / {100 * e['trans_err_m']:.1f} cm" if e
+                           else f"{name}: no prediction")
+        img = overlay(session.read_color(pos[idx]), session.color_camera, session.T_kc, parts)
+        scale = cfg.gallery_width_px / img.shape[1]
+        if scale < 1:
+            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        out.append({"index": idx, "jpeg": jpg.tobytes(), "flagged": flagged, "caption": " &middot; ".join(caption)})
+    return out
+
+
+def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=None, out_dir=None,
+        progress=None) -> dict:
+    """Score the bundled model (or ``checkpoint``), or the ``predictions`` file, against the labels.
+
+    Writes OUT/scores.json, OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and, for a model,
+    OUT/predictions.json. Every input is checked before anything is written. Returns the scores."""
+    from .report import build_report_html
+
+    session = Session.load(session_dir)
+    labels = load_labels(session)
+    out = Path(out_dir) if out_dir else session.eval_dir
+    skipped: list = []
+    if predictions is not None:
+        method, preds = read_predictions(predictions)
+        check_against_labels(predictions, preds, labels, [int(f["index"]) for f in session.frames])
+        source = {"predictions": str(predictions)}
+    else:
+        if checkpoint is not None and not Path(checkpoint).is_file():
+            raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+        items, skipped = segment_all(session, labels, cfg, progress)
+        preds = predict_items(items, checkpoint, cfg, progress) if items else {}
+        method = f"SAFAG ({Path(checkpoint).name if checkpoint else 'bundled checkpoint'})"
+        source = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
+    rows, missing = score_frames(labels, preds)
+    scores = {"session": str(session.root), "method": method, **source, "config": config_dict(cfg),
+              "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing, "skipped": skipped}
+    gallery = render_gallery(session, labels, preds, rows, cfg)
+    html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
+    if predictions is None:
+        write_predictions(out / "predictions.json", method, preds)
+    write_json_atomic(out / "scores.json", scores)
+    write_text_atomic(out / "report.html", html)
+    return scores

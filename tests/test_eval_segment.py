@@ -1,0 +1,50 @@
+"""eval.segment: the label's mask checked against the measured depth, against the scene's truth."""
+import cv2
+import numpy as np
+import pytest
+
+from core.errors import ShapeError
+from core.session import Session
+from eval.segment import part_points_from_mask, sample_points
+from eval_scene import CAM_D, SIZE_M, make_session
+
+
+def test_segmentation_matches_truth_and_drops_background_and_occluder(tmp_path):
+    truth = make_session(tmp_path, n_frames=4, occlude=(1, 3), invisible=())
+    s = Session.load(tmp_path)
+    for i in range(4):
+        mask = cv2.imread(str(tmp_path / f"gt/masks/drawer/{i:06d}.png"), cv2.IMREAD_UNCHANGED) > 0
+        pts, kept = part_points_from_mask(s.read_depth_m(i), mask, CAM_D, truth["T_cp"][i], SIZE_M, 0.01)
+        part = truth["part_id"][i]
+        assert len(pts) == kept.sum()
+        # 1 mm depth noise against a 1 cm margin: every true part pixel is kept, nothing else is
+        assert (kept & ~part).sum() == 0
+        assert (kept & part).sum() == part.sum()
+        assert (mask & ~part).sum() > 50  # the mask alone would have let background in (the check matters)
+        if i in (1, 3):
+            assert (mask & truth["occluder"][i]).sum() > 50  # ... and the occluder
+        # the kept points are the measured surface: within noise of the box, inside it
+        pts_p = (pts - truth["T_cp"][i][:3, 3]) @ truth["T_cp"][i][:3, :3]
+        assert np.all(np.abs(pts_p) <= SIZE_M / 2 + 0.01)
+
+
+def test_no_depth_or_empty_mask_gives_no_points_and_shapes_are_checked():
+    depth = np.zeros((CAM_D.height_px, CAM_D.width_px), np.float32)
+    mask = np.ones_like(depth, bool)
+    pts, kept = part_points_from_mask(depth, mask, CAM_D, np.eye(4), SIZE_M, 0.01)
+    assert pts.shape == (0, 3) and not kept.any()
+    with pytest.raises(ShapeError):
+        part_points_from_mask(depth, mask[:10], CAM_D, np.eye(4), SIZE_M, 0.01)
+
+
+def test_sample_points():
+    rng = np.random.default_rng(0)
+    many = np.arange(3000 * 3, dtype=float).reshape(-1, 3)
+    s = sample_points(many, 1024, rng)
+    assert s.shape == (1024, 3) and s.dtype == np.float32
+    assert len(np.unique(s[:, 0])) == 1024  # without replacement when there are enough
+    few = many[:10]
+    s = sample_points(few, 1024, rng)
+    assert s.shape == (1024, 3) and set(s[:, 0]) <= set(few[:, 0].astype(np.float32))
+    with pytest.raises(ShapeError):
+        sample_points(np.zeros((0, 3)), 1024, rng)
