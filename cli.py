@@ -63,6 +63,41 @@ def _load_config(stage_config_cls, path: Optional[Path]):
 
 
 # ==== eval, run, demo ======================================================================
+def _tqdm_progress(iterable, desc: str, total: int):
+    from tqdm import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, leave=False, disable=total < 2)
+
+
+def _print_scores(scores: dict) -> None:
+    s = scores["summary"]
+    typer.echo(f"{scores['method']}: {s['overall'].get('n', 0)} part-frames scored, "
+               f"{s['overall'].get('n_missing', 0)} missing, {len(scores['skipped'])} skipped")
+    typer.echo(f"{'class':<20}{'n':>5}{'Re deg':>9}{'Te cm':>8}  5d2cm 5d5cm 10d5cm 10d10cm")
+    for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"])]:
+        if "rot_err_deg" not in c:
+            continue
+        typer.echo(f"{name:<20}{c.get('n', ''):>5}{c['rot_err_deg']:>9.2f}{c['trans_err_cm']:>8.2f}  "
+                   + " ".join(f"{100 * c[k]:5.1f}" for k in ("acc_5deg2cm", "acc_5deg5cm", "acc_10deg5cm", "acc_10deg10cm")))
+
+
+@app.command("eval")
+@user_errors
+def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/labels/"),
+             checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
+             predictions: Optional[Path] = typer.Option(None, help="Score this predictions JSON (docs/eval.md) instead of the model"),
+             out: Optional[Path] = typer.Option(None, help="Output folder (default: SESSION/eval)"),
+             config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings")):
+    """Segment every labelled part, run SAFAG (or read --predictions), score against the labels,
+    write scores.json and report.html."""
+    import eval as evaluation
+
+    cfg = _load_config(evaluation.EvalConfig, config)
+    scores = evaluation.run(session, cfg, checkpoint=checkpoint, predictions=predictions, out_dir=out,
+                            progress=_tqdm_progress)
+    _print_scores(scores)
+    typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
+
 
 
 if __name__ == "__main__":
