@@ -51,6 +51,100 @@ def _load_config(stage_config_cls, path: Optional[Path]):
 
 
 # ==== capture ==============================================================================
+def _capture_outcome(res, out: Path, wanted: int = 0) -> None:
+    """Summarise a RealSense/bag capture; Ctrl-C exits 130 and a device failure 1 (session kept)."""
+    msg = f"{res.kept} frames in {out} ({res.seen} framesets seen)"
+    if res.stopped_by == "interrupted":
+        typer.secho(f"interrupted: kept {msg}; the session is valid", fg=typer.colors.YELLOW, err=True)
+        raise typer.Exit(130)
+    if res.stopped_by == "device error":
+        typer.secho(f"error: the camera stopped ({res.error}); kept {msg}; the session is valid",
+                    fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    if res.kept == 0:
+        typer.secho(f"error: no frame kept in {out} (is the recording shorter than --warmup?)", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    short = f" (asked for {wanted})" if wanted and res.kept < wanted else ""
+    typer.echo(f"captured {msg}{short}")
+
+
+def _frame_bar(total: Optional[int], unit: str = "frame"):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit=unit, leave=False)
+    return bar, (lambda kept, stamp_s: bar.update(1))
+
+
+@capture_app.command("realsense")
+@user_errors
+def capture_realsense(out: Path = typer.Argument(..., help="new session folder"),
+                      frames: int = typer.Option(120, help="frames to keep"),
+                      fps: float = typer.Option(4.0, help="frames kept per second (device clock)"),
+                      warmup: int = typer.Option(30, help="framesets dropped first (auto-exposure)"),
+                      record_bag: Optional[Path] = typer.Option(None, help="also record the full-rate streams to this .bag"),
+                      serial: str = typer.Option("", help="camera serial when several are attached"),
+                      overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
+                      config: Optional[Path] = typer.Option(None, help="JSON file of RealSenseSettings")):
+    """Capture from a live RealSense camera (L515 profile on an L515, 1280x720 on a D400)."""
+    from capture.realsense import RealSenseSettings, run
+    from core.config import load_config
+
+    cfg = load_config(RealSenseSettings, config, frames=frames, fps=fps, warmup=warmup, serial=serial or None)
+    bar, tick = _frame_bar(cfg.frames)
+    try:
+        res = run(out, cfg, overwrite=overwrite, on_frame=tick, record_bag=record_bag)
+    finally:
+        bar.close()
+    _capture_outcome(res, out, cfg.frames)
+
+
+@capture_app.command("bag")
+@user_errors
+def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording"),
+                out: Path = typer.Argument(..., help="new session folder"),
+                fps: float = typer.Option(4.0, help="frames kept per second of recording (0 = all)"),
+                warmup: int = typer.Option(0, help="framesets dropped first"),
+                max_frames: int = typer.Option(0, help="stop after this many frames (0 = whole recording)"),
+                overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
+                config: Optional[Path] = typer.Option(None, help="JSON file of BagSettings")):
+    """Make a session from a RealSense .bag recording (any device, L515 included)."""
+    from capture.bag import BagSettings, run
+    from core.config import load_config
+
+    cfg = load_config(BagSettings, config, fps=fps, warmup=warmup, max_frames=max_frames)
+    bar, tick = _frame_bar(cfg.max_frames or None)
+    try:
+        res = run(bag, out, cfg, overwrite=overwrite, on_frame=tick)
+    finally:
+        bar.close()
+    _capture_outcome(res, out)
+
+
+@import_app.command("tsdf-fusion")
+@user_errors
+def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXXXXX.color/depth.png + pose.txt"),
+                       out: Path = typer.Argument(..., help="new session folder"),
+                       overwrite: bool = typer.Option(False, help="replace a session already in OUT")):
+    """Import the tsdf-fusion layout (e.g. shared/data/realsense_tote); poses -> ground_truth.T_wc."""
+    from capture.importers import import_tsdf_fusion as run
+
+    s = run(src, out, overwrite=overwrite)
+    typer.echo(f"imported {len(s)} frames into {out} (poses as ground_truth.T_wc)")
+
+
+@import_app.command("tum")
+@user_errors
+def import_tum(src: Path = typer.Argument(..., help="TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt)"),
+               out: Path = typer.Argument(..., help="new session folder"),
+               intrinsics: Optional[str] = typer.Option(None, help="fr1|fr2|fr3|ros or 'fx,fy,cx,cy' (default: from the folder name)"),
+               max_dt_s: float = typer.Option(0.02, help="largest rgb/depth (and pose) time difference, seconds"),
+               overwrite: bool = typer.Option(False, help="replace a session already in OUT")):
+    """Import a TUM RGB-D sequence; rgb/depth associated by timestamp, poses -> ground_truth.T_wc."""
+    from capture.importers import TumSettings, import_tum as run
+
+    s, report = run(src, out, TumSettings(max_dt_s=max_dt_s, intrinsics=intrinsics or ""), overwrite=overwrite)
+    typer.echo(f"imported {len(s)} frames into {out} ({report})")
+
 
 
 # ==== recon ================================================================================
