@@ -1,0 +1,75 @@
+"""Settings of the ground-truth stage: one frozen dataclass per command, documented defaults.
+
+Defaults follow the paper's real-world pipeline where it gives a value (0.01-0.35 m above the table,
+FPFH + RANSAC, yaw search, multi-stage point-to-plane ICP) and PLATFORM_NOTES.md otherwise
+(FPFH at 2 cm: 10/10 correct on fused scans; 1 cm is ~20x slower).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """`gt object`: localise the object in the fused depth and register the reference mesh."""
+    # accumulation of depth frames in the world
+    frame_stride: int = 2            # use every n-th tracked frame (neighbours see the same surface)
+    pixel_stride: int = 4            # back-project every n-th row/column
+    max_depth_m: float = 2.0         # ignore readings farther than this
+    accum_voxel_m: float = 0.004     # voxel of the accumulated scene cloud
+    # table plane and object cluster (paper: keep 0.01 to 0.35 m above the table)
+    plane_voxel_m: float = 0.01
+    plane_dist_m: float = 0.008
+    plane_iterations: int = 1000
+    plane_max_tilt_deg: float = 35.0  # table normal within this of the cameras' mean "up" (-y)
+    min_height_m: float = 0.01
+    max_height_m: float = 0.35
+    cluster_eps_m: float = 0.025
+    cluster_min_points: int = 10
+    # automatic registration
+    reference_points: int = 40000     # points sampled on the reference mesh
+    fpfh_voxel_m: float = 0.02
+    ransac_max_iterations: int = 100000
+    ransac_confidence: float = 0.999
+    seed: int = 0
+    yaw_step_deg: float = 10.0       # discrete yaw search about the table normal
+    # multi-stage point-to-plane ICP: (voxel, max correspondence distance, iterations) per stage
+    icp_voxels_m: tuple = (0.01, 0.005, 0.0025)
+    icp_max_dist_m: tuple = (0.03, 0.012, 0.006)
+    icp_iterations: tuple = (30, 30, 40)
+    # quality: fitness = fraction of object points within inlier_dist_m of the posed reference
+    inlier_dist_m: float = 0.005
+    min_fitness: float = 0.80        # below: suspect
+    max_rmse_m: float = 0.003        # above: suspect
+    ambiguity_margin: float = 0.02   # a different yaw within this fitness of the best: suspect
+    ambiguity_min_deg: float = 20.0  # hypotheses this far apart in yaw count as different
+    # picks
+    pick_min_spread_m: float = 0.01  # picks must span at least this off their best-fit line
+    pick_max_residual_m: float = 0.02  # SVD residual above this: the picks disagree (suspect)
+
+
+@dataclass(frozen=True)
+class PartConfig:
+    """`gt part`: define a part's canonical box in the object frame."""
+    reference_points: int = 20000
+    icp_voxels_m: tuple = (0.004, 0.002, 0.001)
+    icp_max_dist_m: tuple = (0.012, 0.005, 0.0025)
+    icp_iterations: tuple = (30, 30, 40)
+    inlier_dist_m: float = 0.002
+    min_fitness: float = 0.95        # a part mesh of the same object fits ~1.0; a slid/rotated one less
+    # extraction defaults (an extract JSON may override each)
+    extract_margin_m: float = 0.005
+    extract_depth_band_m: float = 0.01
+    extract_normal_tol_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """`gt labels`: per-frame pose, visible pixels and the depth-residual check."""
+    agree_tol_m: float = 0.02        # measured depth within this of the rendered part: visible
+    residual_flag_mm: float = 4.0    # median |measured - rendered| above this: flagged frame
+    min_visible_px: int = 50         # fewer visible pixels: residual not trusted, not flagged
+    box_margin_m: float = 0.003      # box-only parts: triangles with centroid in the box + margin
+    mesh_dist_m: float = 0.002       # mesh parts: triangles with centroid within this of the part mesh
+    write_masks: bool = True
+    write_bop: bool = True

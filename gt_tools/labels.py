@@ -1,0 +1,103 @@
+"""Per-frame part labels: ``T_cp = inv(T_wc) @ T_wo @ T_op``, the part's visible pixels by ray casting
+the posed reference mesh (the whole object, so the rest of it occludes), and the depth residual that
+says how good each label is. Plus the BOP export (millimetres, BOP field names).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.camera import PinholeCamera
+from core.se3 import inv_T, transform_points
+
+
+def faces_in_box(ref_mesh, T_op: np.ndarray, size_m, margin_m: float) -> np.ndarray:
+    """(F,) bool: reference faces whose centroid lies in the part box grown by ``margin_m``."""
+    cen = transform_points(inv_T(T_op), ref_mesh.triangles_center)
+    return np.all(np.abs(cen) <= np.asarray(size_m) / 2 + margin_m, axis=1)
+
+
+def faces_near_mesh(ref_mesh, part_mesh_o, dist_m: float) -> np.ndarray:
+    """(F,) bool: reference faces whose centroid is within ``dist_m`` of a part mesh (object frame)."""
+    from .register import SurfaceDistance
+
+    return SurfaceDistance(part_mesh_o)(ref_mesh.triangles_center) <= dist_m
+
+
+class Renderer:
+    """Ray casts a mesh posed in the world into a pinhole camera. One instance per mesh."""
+
+    def __init__(self, vertices_w: np.ndarray, faces: np.ndarray):
+        import open3d as o3d
+
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(np.asarray(vertices_w, np.float32)),
+                                  o3d.core.Tensor(np.asarray(faces, np.uint32)))
+
+    def render(self, camera: PinholeCamera, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(depth_m (H, W) float64, 0 = no hit; face id (H, W) int64, -1 = no hit)."""
+        import open3d as o3d
+
+        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            o3d.core.Tensor(camera.K), o3d.core.Tensor(inv_T(T_wc)), camera.width_px, camera.height_px)
+        ans = self._scene.cast_rays(rays)
+        t = ans["t_hit"].numpy().astype(np.float64)  # already z-depth for pinhole rays (PLATFORM_NOTES)
+        hit = np.isfinite(t)
+        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        return np.where(hit, t, 0.0), np.where(hit, prim, -1)
+
+
+@dataclass
+class FrameLabel:
+    visible: np.ndarray        # (H, W) bool: part pixel, not occluded, measured depth agrees
+    all_mask: np.ndarray       # (H, W) bool: the part's silhouette alone (no occlusion)
+    rendered_px: int           # part pixels after occlusion by the object, before the depth check
+    valid_px: int              # silhouette pixels with a depth reading (BOP px_count_valid)
+    depth_residual_mm: float | None   # median |measured - rendered| on visible pixels
+    depth_bias_mm: float | None       # median (measured - rendered): sign says nearer/farther
+    agree_fract: float | None         # visible / part pixels that have a depth reading
+
+
+def label_frame(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.ndarray, part_faces: np.ndarray,
+                alone_depth_m: np.ndarray, agree_tol_m: float) -> FrameLabel:
+    """One frame of one part. ``rend_*`` from the whole posed object, ``alone_depth_m`` from the
+    part's faces alone, ``part_faces`` (F,) bool; all images (H, W), depth in metres."""
+    part = (rend_face >= 0) & part_faces[np.maximum(rend_face, 0)]
+    has = part & (depth_m > 0)
+    diff = depth_m - rend_depth_m
+    vis = has & (np.abs(diff) <= agree_tol_m)
+    all_mask = alone_depth_m > 0
+    n_has, n_vis = int(has.sum()), int(vis.sum())
+    res = float(np.median(np.abs(diff[vis])) * 1000) if n_vis else None
+    bias = float(np.median(diff[vis]) * 1000) if n_vis else None
+    return FrameLabel(vis, all_mask, int(part.sum()), int((all_mask & (depth_m > 0)).sum()), res, bias,
+                      (n_vis / n_has) if n_has else None)
+
+
+def bbox_xywh(mask: np.ndarray) -> list[int]:
+    """BOP bounding box [x, y, w, h] of a mask; [-1, -1, -1, -1] when empty (as BOP writes it)."""
+    ys, xs = np.nonzero(mask)
+    if xs.size == 0:
+        return [-1, -1, -1, -1]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+def bop_camera_entry(camera: PinholeCamera, depth_scale_m: float, T_wc: np.ndarray) -> dict:
+    """scene_camera.json entry: cam_K row-major, depth_scale in mm per raw unit (BOP's definition),
+    cam_R_w2c / cam_t_w2c (mm) of the world -> camera transform."""
+    T_cw = inv_T(T_wc)
+    return {"cam_K": camera.K.reshape(-1).tolist(), "depth_scale": depth_scale_m * 1000.0,
+            "cam_R_w2c": T_cw[:3, :3].reshape(-1).tolist(), "cam_t_w2c": (T_cw[:3, 3] * 1000.0).tolist()}
+
+
+def bop_gt_entry(T_cp: np.ndarray, obj_id: int) -> dict:
+    return {"cam_R_m2c": T_cp[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (T_cp[:3, 3] * 1000.0).tolist(),
+            "obj_id": int(obj_id)}
+
+
+def bop_info_entry(lab: FrameLabel) -> dict:
+    n_all, n_vis = int(lab.all_mask.sum()), int(lab.visible.sum())
+    return {"bbox_obj": bbox_xywh(lab.all_mask), "bbox_visib": bbox_xywh(lab.visible), "px_count_all": n_all,
+            "px_count_valid": lab.valid_px, "px_count_visib": n_vis,
+            "visib_fract": (n_vis / n_all) if n_all else 0.0}

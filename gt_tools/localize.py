@@ -1,0 +1,108 @@
+"""Localise the object: accumulate depth in the world, fit the table plane, cluster what stands on it.
+
+All points are in the world frame ``w`` of the reconstruction (metres).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.camera import PinholeCamera
+from core.errors import ToolkitError
+from core.se3 import transform_points
+
+from .config import ObjectConfig
+
+
+@dataclass
+class Localisation:
+    plane_w: np.ndarray        # (4,) [nx, ny, nz, d], unit normal pointing up (towards the cameras)
+    object_pts_w: np.ndarray   # (N, 3) points of the largest cluster above the table
+    scene_pts_w: np.ndarray    # (M, 3) the whole accumulated cloud
+
+    @property
+    def up_w(self) -> np.ndarray:
+        return self.plane_w[:3]
+
+
+def voxel_down(pts: np.ndarray, voxel_m: float) -> np.ndarray:
+    """(N, 3) -> voxel-grid centroids (Open3D's legacy downsampling, the fast one)."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(pts, np.float64)))
+    return np.asarray(pc.voxel_down_sample(voxel_m).points)
+
+
+def accumulate_depth(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConfig) -> np.ndarray:
+    """Back-project (H, W) depth frames with their camera poses into one (N, 3) world cloud.
+
+    ``depths_m`` and ``T_wc_list`` are equal-length iterables; a None pose skips its frame."""
+    chunks = []
+    for depth_m, T_wc in zip(depths_m, T_wc_list):
+        if T_wc is None:
+            continue
+        d = np.where(depth_m <= cfg.max_depth_m, depth_m, 0.0)
+        pts_c, _ = camera.back_project(d, stride=cfg.pixel_stride)
+        if len(pts_c):
+            chunks.append(voxel_down(transform_points(T_wc, pts_c), cfg.accum_voxel_m))
+    if not chunks:
+        raise ToolkitError("no depth readings in any tracked frame: nothing to localise the object in")
+    return voxel_down(np.concatenate(chunks), cfg.accum_voxel_m)
+
+
+def fit_table_plane(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,
+                    cfg: ObjectConfig) -> np.ndarray:
+    """RANSAC the table: the largest plane whose normal is within ``plane_max_tilt_deg`` of the
+    cameras' mean up direction. Returns [n, d] with n . p + d = 0 and the cameras on the + side."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(cfg.seed)
+    rest = voxel_down(pts_w, cfg.plane_voxel_m)
+    cos_tilt = np.cos(np.radians(cfg.plane_max_tilt_deg))
+    for _ in range(4):  # a large wall of the object may win first; try the next plane
+        if len(rest) < 50:
+            break
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
+        plane, inliers = pc.segment_plane(cfg.plane_dist_m, 3, cfg.plane_iterations)
+        plane = np.asarray(plane, np.float64)
+        plane /= np.linalg.norm(plane[:3])
+        if np.mean(cam_centres_w @ plane[:3] + plane[3]) < 0:
+            plane = -plane
+        if plane[:3] @ cam_up_w >= cos_tilt:
+            return plane
+        rest = np.delete(rest, inliers, axis=0)
+    raise ToolkitError("no table plane found under the object (a large horizontal plane below the "
+                       "cameras); check the trajectory, or raise plane_max_tilt_deg in the config")
+
+
+def largest_cluster(pts: np.ndarray, eps_m: float, min_points: int) -> np.ndarray:
+    """Points of the largest DBSCAN cluster of (N, 3) points."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    labels = np.asarray(pc.cluster_dbscan(eps_m, min_points, print_progress=False))
+    if labels.size == 0 or labels.max() < 0:
+        return pts[:0]
+    best = np.bincount(labels[labels >= 0]).argmax()
+    return pts[labels == best]
+
+
+def localise(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,
+             cfg: ObjectConfig) -> Localisation:
+    """Table plane, then the largest connected cluster 0.01-0.35 m above it (the paper's band)."""
+    plane = fit_table_plane(pts_w, cam_up_w, cam_centres_w, cfg)
+    h = pts_w @ plane[:3] + plane[3]
+    band = pts_w[(h >= cfg.min_height_m) & (h <= cfg.max_height_m)]
+    if len(band) < cfg.cluster_min_points:
+        raise ToolkitError(f"nothing stands {cfg.min_height_m}-{cfg.max_height_m} m above the table plane; "
+                           "is the object in view?")
+    # cluster on a coarse copy (fast), then keep every fine point near the winning cluster
+    coarse = voxel_down(band, cfg.cluster_eps_m / 2.5)
+    obj = largest_cluster(coarse, cfg.cluster_eps_m, cfg.cluster_min_points)
+    if len(obj) == 0:
+        raise ToolkitError("no object cluster above the table plane")
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(obj).query(band, distance_upper_bound=cfg.cluster_eps_m)
+    return Localisation(plane, band[np.isfinite(d)], pts_w)

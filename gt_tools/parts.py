@@ -1,0 +1,202 @@
+"""A part's canonical box in the object frame (``T_op``, ``size_m``), three ways:
+
+1. a GAPartNet ``link_annotation_gapartnet.json`` box (8 vertices, CONVENTIONS.md order);
+2. a part mesh aligned to the reference mesh (SVD from picks, then multi-stage ICP), framed by its
+   oriented box and the class rules;
+3. a region extracted from the reference mesh around picked surface points, framed the same way.
+
+Class rules (CONVENTIONS.md) need an "outward" direction, and hinged parts the hinge line. Hints, all
+in the object frame: ``{"outward": [dx, dy, dz], "hinge": [[x, y, z], [x, y, z]]}``. Without an
+outward hint it is the mean normal of the reference surface around the part (the mounting surface).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from core.errors import ToolkitError
+from core.gapart import GAPartClass
+from core.se3 import make_T, transform_points
+
+_BAR = {"line_fixed_handle", "hinge_handle"}
+_AXIS = {"round_fixed_handle", "slider_button", "slider_lid", "hinge_knob"}
+_HINGED = {"hinge_door", "hinge_lid"}
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, np.float64)
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n < 1e-12:
+        raise ToolkitError(f"direction {v.tolist()} has no length")
+    return v / n
+
+
+def box_from_gapartnet(bbox) -> tuple[np.ndarray, np.ndarray]:
+    """(T_op, size_m) from 8 box vertices in GAPartNet order: x = v1 - v0, y = v1 - v2, z = v0 - v4."""
+    v = np.asarray(bbox, np.float64)
+    if v.shape != (8, 3) or not np.all(np.isfinite(v)):
+        raise ToolkitError(f"a GAPartNet bbox is 8 x [x, y, z], got shape {v.shape}")
+    ex, ey, ez = v[1] - v[0], v[1] - v[2], v[0] - v[4]
+    size = np.array([np.linalg.norm(ex), np.linalg.norm(ey), np.linalg.norm(ez)])
+    if size.min() <= 0:
+        raise ToolkitError("degenerate GAPartNet bbox (an edge of zero length)")
+    U, _, Vt = np.linalg.svd(np.stack([ex / size[0], ey / size[1], ez / size[2]], axis=1))
+    R = U @ Vt  # nearest rotation: annotation boxes are orthogonal up to rounding
+    if np.linalg.det(R) < 0:
+        raise ToolkitError("the GAPartNet bbox vertices are in mirrored order (left-handed box)")
+    return make_T(R, v.mean(0)), size
+
+
+def find_link(annotation, link: str, path) -> dict:
+    """The entry of ``link`` in a parsed link_annotation_gapartnet.json (a list of link dicts)."""
+    if not isinstance(annotation, list):
+        raise ToolkitError(f"{path}: expected a list of links [{{\"link_name\", \"is_gapart\", \"category\", \"bbox\"}}]")
+    names = [a.get("link_name") for a in annotation if isinstance(a, dict)]
+    for a in annotation:
+        if isinstance(a, dict) and a.get("link_name") == link:
+            if not a.get("is_gapart", False):
+                raise ToolkitError(f"{path}: link {link!r} is not a GAPart (is_gapart false); GAParts here: "
+                                   f"{[x.get('link_name') for x in annotation if isinstance(x, dict) and x.get('is_gapart')]}")
+            if "bbox" not in a:
+                raise ToolkitError(f"{path}: link {link!r} has no bbox")
+            return a
+    raise ToolkitError(f"{path}: no link named {link!r}; links in the file: {names}")
+
+
+def oriented_box(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimal oriented box of (N, 3) points: (axes 3x3 as columns, centre (3,), extents (3,)).
+    Planar point sets (an extracted face) get a minimal 2-D rectangle and zero thickness."""
+    import trimesh
+
+    pts = np.asarray(pts, np.float64)
+    if len(pts) < 4:
+        raise ToolkitError(f"{len(pts)} points are too few to fit a part box")
+    c = pts.mean(0)
+    _, s, Vt = np.linalg.svd(pts - c, full_matrices=False)
+    if s[2] < 1e-6 * max(s[0], 1e-12) * np.sqrt(len(pts)) or s[2] / s[0] < 1e-3:
+        n, b1, b2 = Vt[2], Vt[0], np.cross(Vt[2], Vt[0])
+        uv = np.stack([(pts - c) @ b1, (pts - c) @ b2], axis=1)
+        T2, ext2 = trimesh.bounds.oriented_bounds_2D(uv)
+        R2 = T2[:2, :2].T  # rectangle axes in (b1, b2) coordinates
+        centre2 = -R2 @ T2[:2, 2]
+        a0, a1 = R2[0, 0] * b1 + R2[1, 0] * b2, R2[0, 1] * b1 + R2[1, 1] * b2
+        centre = c + centre2[0] * b1 + centre2[1] * b2 + n * float(np.mean((pts - c) @ n))
+        return np.stack([a0, a1, n], axis=1), centre, np.array([ext2[0], ext2[1], float(np.ptp((pts - c) @ n))])
+    to_origin, ext = trimesh.bounds.oriented_bounds(pts)
+    T = np.linalg.inv(to_origin)
+    return T[:3, :3], T[:3, 3], np.asarray(ext, np.float64)
+
+
+def surround_normal(ref_mesh, T_op: np.ndarray, size_m: np.ndarray, shell_m: float = 0.02) -> np.ndarray | None:
+    """Area-weighted mean normal of reference faces around (not inside) a part box: the mounting
+    surface, i.e. the part's outward direction. None when there is no clear surrounding surface."""
+    cen = transform_points(np.linalg.inv(T_op), ref_mesh.triangles_center)
+    half = np.asarray(size_m) / 2
+    inside = np.all(np.abs(cen) <= half + 0.001, axis=1)
+    near = np.all(np.abs(cen) <= half + shell_m, axis=1) & ~inside
+    if not near.any():
+        return None
+    w = ref_mesh.area_faces[near][:, None] * ref_mesh.face_normals[near]
+    m = w.sum(0)
+    if np.linalg.norm(m) < 0.3 * ref_mesh.area_faces[near].sum():
+        return None
+    return m / np.linalg.norm(m)
+
+
+def _pick_axis(axes: np.ndarray, candidates, direction: np.ndarray) -> tuple[int, np.ndarray]:
+    k = max(candidates, key=lambda i: abs(axes[:, i] @ direction))
+    a = axes[:, k]
+    return k, (a if a @ direction >= 0 else -a)
+
+
+def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(T_op, size_m) of the part whose points (N, 3) in the object frame are ``pts_o``: its oriented
+    box, axes assigned by the class rules (module docstring)."""
+    hints = hints or {}
+    axes, centre, ext = oriented_box(pts_o)
+    out = hints.get("outward")
+    if out is not None:
+        out = _unit(out)
+    else:
+        out = surround_normal(ref_mesh, make_T(axes, centre), ext)
+        if out is None:  # fall back: away from the object's centre
+            out = _unit(centre - ref_mesh.bounds.mean(0))
+    rest = [0, 1, 2]
+    name = cls.name
+    if name in _BAR:
+        kx = int(np.argmax(ext))
+        x = axes[:, kx]
+        kz, z = _pick_axis(axes, [i for i in rest if i != kx], out)
+    elif name in _AXIS:
+        kz, z = _pick_axis(axes, rest, out)
+        kx = max((i for i in rest if i != kz), key=lambda i: ext[i])
+        x = axes[:, kx]
+    elif name in _HINGED:
+        if "hinge" not in hints:
+            raise ToolkitError(f"class {name} needs a hinge hint: two points on the hinge line, "
+                               '"hinge": [[x, y, z], [x, y, z]] in the object frame (see docs/gt.md)')
+        h = np.asarray(hints["hinge"], np.float64)
+        if h.shape != (2, 3) or np.linalg.norm(h[1] - h[0]) < 1e-6:
+            raise ToolkitError('the "hinge" hint must be two distinct points [[x, y, z], [x, y, z]]')
+        kz = int(np.argmin(ext))
+        z = axes[:, kz] if axes[:, kz] @ out >= 0 else -axes[:, kz]
+        kx, x = _pick_axis(axes, [i for i in rest if i != kz], h[1] - h[0])
+        y = np.cross(z, x)
+        if (h.mean(0) - centre) @ y > 0:  # the hinge edge sits at y = -sy/2
+            x = -x
+    elif name == "slider_drawer":
+        up = _unit(hints.get("up", [0.0, 0.0, 1.0]))
+        kz, z = _pick_axis(axes, rest, up)
+        horiz = out - (out @ z) * z
+        kx, x = _pick_axis(axes, [i for i in rest if i != kz], horiz if np.linalg.norm(horiz) > 1e-6 else out)
+    else:
+        raise ToolkitError(f"no frame rule for class {name}")
+    x = x - (x @ z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    # extents along the new axes: project the points (the box is the same, axes relabelled)
+    local = (pts_o - centre) @ R
+    lo, hi = local.min(0), local.max(0)
+    centre = centre + R @ ((lo + hi) / 2)
+    return make_T(R, centre), hi - lo
+
+
+def extract_faces(ref_mesh, points_o: np.ndarray, margin_m: float, depth_band_m: float,
+                  normal_tol_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of the reference mesh for an extracted part: the plane fitted to the picked surface
+    points (N, 3), the convex region they bound in that plane grown by ``margin_m``; faces whose
+    centroid falls inside, within ``depth_band_m`` of the plane, with normal within ``normal_tol_deg``
+    of the plane normal. Returns (face indices, plane normal (3,) pointing out of the surface)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from .register import check_pick_geometry
+
+    pts = np.asarray(points_o, np.float64)
+    check_pick_geometry(pts, 0.003, "extract points")
+    c = pts.mean(0)
+    _, _, Vt = np.linalg.svd(pts - c)
+    b1, b2, n = Vt[0], Vt[1], Vt[2]
+    cen, fn = ref_mesh.triangles_center, ref_mesh.face_normals
+    # orient the plane normal like the surface the points lie on
+    near = np.abs((cen - c) @ n) < depth_band_m
+    if near.any() and (fn[near] * ref_mesh.area_faces[near][:, None]).sum(0) @ n < 0:
+        n = -n
+    uv = np.stack([(pts - c) @ b1, (pts - c) @ b2], axis=1)
+    try:
+        hull = ConvexHull(uv)
+        eq = hull.equations  # a.x + b <= 0 inside
+    except QhullError as e:
+        raise ToolkitError(f"extract points do not bound a region in their plane ({e.args[0].splitlines()[0]})") from None
+    fuv = np.stack([(cen - c) @ b1, (cen - c) @ b2], axis=1)
+    inside = np.all(fuv @ eq[:, :2].T + eq[:, 2] <= margin_m, axis=1)
+    band = np.abs((cen - c) @ n) <= depth_band_m
+    facing = fn @ n >= np.cos(np.radians(normal_tol_deg))
+    return np.nonzero(inside & band & facing)[0], n
+
+
+def submesh(mesh, faces: np.ndarray):
+    import trimesh
+
+    m = trimesh.Trimesh(mesh.vertices, mesh.faces[faces], process=False)
+    m.remove_unreferenced_vertices()
+    return m
