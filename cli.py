@@ -148,6 +148,32 @@ def import_tum(src: Path = typer.Argument(..., help="TUM RGB-D folder (rgb.txt, 
 
 
 # ==== recon ================================================================================
+@app.command("recon")
+@user_errors
+def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings")):
+    """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply."""
+    from tqdm import tqdm
+
+    from recon import run
+    from recon.config import ReconConfig
+
+    cfg = _load_config(ReconConfig, config)
+    bars = {}
+
+    def progress(stage, done, total):
+        if stage not in bars:
+            bars[stage] = tqdm(total=total, desc=stage, unit="frame", leave=False)
+        bars[stage].update(done - bars[stage].n)
+
+    try:
+        s = run(session, cfg, progress)
+    finally:
+        for b in bars.values():
+            b.close()
+    typer.echo(f"tracked {s['tracked']}/{s['frames']} frames, fused {s['fused']}, {s['keyframes']} keyframes, "
+               f"{s['loop_edges']} loop edges, {s['relocalised']} re-localised, {s['degenerate']} degenerate")
+    typer.echo(f"mesh: {s['mesh_vertices']} vertices -> {s['mesh']}\ntrajectory -> {s['trajectory']}")
 
 
 # ==== gt ===================================================================================

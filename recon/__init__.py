@@ -1,0 +1,139 @@
+"""Reconstruction: track the depth camera through a session and fuse a coloured mesh.
+
+``run(session_dir, cfg)`` writes ``recon/trajectory.json`` and ``recon/mesh.ply`` (docs/recon.md).
+The world frame is the camera frame of the first tracked frame (normally frame 0).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.config import config_dict
+from core.errors import ToolkitError
+from core.io import write_json_atomic, write_with_temp
+from core.session import Session
+
+from .config import ReconConfig
+
+MIN_TRACKED_FRACTION = 0.5  # fewer tracked frames than this means the settings don't suit the data
+
+
+def _progress(progress, stage: str, done: int, total: int) -> None:
+    if progress is not None:
+        progress(stage, done, total)
+
+
+def track_session(s: Session, cfg: ReconConfig, progress=None):
+    """Pass 1: read and crop every depth frame, track it. Returns (FrameTrack list, Tracker, timings_s)."""
+    from .odometry import Tracker
+    from .preprocess import crop_depth, tracking_cloud
+
+    cam = s.depth_camera
+    tracker = Tracker(cfg)
+    tracks, t_pre, t_icp = [], 0.0, 0.0
+    for i in range(len(s)):
+        t0 = time.perf_counter()
+        depth_m = crop_depth(s.read_depth_m(i), cam, cfg)
+        cloud = tracking_cloud(depth_m, cam, cfg)
+        t1 = time.perf_counter()
+        tracks.append(tracker.track(i, cloud))
+        t_pre, t_icp = t_pre + t1 - t0, t_icp + time.perf_counter() - t1
+        _progress(progress, "tracking", i + 1, len(s))
+    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}
+
+
+def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
+    """Optimise the keyframe graph and re-pose every frame by its keyframe. Returns (T_wc list with
+    None for lost frames, loop edges)."""
+    from .loop_closure import optimise_keyframes
+
+    if cfg.loop_closure and len(tracker.keyframes) > cfg.loop_min_gap:
+        T_wk, loops = optimise_keyframes(tracker.keyframes, cfg)
+    else:
+        T_wk, loops = [kf.T_wc for kf in tracker.keyframes], []
+    T0_inv = None
+    poses = []
+    for t in tracks:
+        poses.append(None if t.T_wc is None else T_wk[t.keyframe] @ t.T_kf_c)
+    # keep the world frame on the first tracked camera (pose-graph node 0 is fixed, but be exact)
+    first = next((T for T in poses if T is not None), None)
+    if first is not None:
+        T0_inv = np.linalg.inv(first)
+        poses = [None if T is None else T0_inv @ T for T in poses]
+    return poses, loops
+
+
+def fuse_session(s: Session, poses, used, cfg: ReconConfig, progress=None):
+    """Pass 2: integrate every frame marked ``used`` at its pose. Returns (mesh, timings_s)."""
+    from .fusion import TSDFFusion, color_in_depth
+    from .preprocess import crop_depth
+
+    cam_d, cam_k, T_kc = s.depth_camera, s.color_camera, s.T_kc
+    fusion = TSDFFusion(cam_d, cfg)
+    t_read, t_fuse = 0.0, 0.0
+    for i in range(len(s)):
+        if used[i]:
+            t0 = time.perf_counter()
+            depth_m = crop_depth(s.read_depth_m(i), cam_d, cfg)
+            rgb = color_in_depth(s.read_color(i), depth_m, cam_d, cam_k, T_kc)
+            t1 = time.perf_counter()
+            fusion.integrate(depth_m, rgb, poses[i])
+            t_read, t_fuse = t_read + t1 - t0, t_fuse + time.perf_counter() - t1
+        _progress(progress, "fusion", i + 1, len(s))
+    t0 = time.perf_counter()
+    mesh = fusion.mesh()
+    return mesh, {"fusion_prepare": t_read, "fusion": t_fuse, "mesh_extraction": time.perf_counter() - t0}
+
+
+def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
+    """Reconstruct ``session_dir``: writes recon/trajectory.json and recon/mesh.ply atomically.
+
+    ``progress(stage, done, total)`` is called after each frame. Returns a summary dict.
+    Raises ToolkitError for a session without frames, unreadable images, or when fewer than half the
+    frames can be tracked (trajectory.json is written first, so the per-frame reasons can be read)."""
+    import open3d as o3d
+
+    cfg = cfg or ReconConfig()
+    s = Session.load(session_dir)
+    if len(s) == 0:
+        raise ToolkitError(f"{s.json_path}: the session has no frames; capture some first")
+    n = len(s)
+    tracks, tracker, timing = track_session(s, cfg, progress)
+    t0 = time.perf_counter()
+    poses, loops = poses_after_loop_closure(tracks, tracker, cfg)
+    timing["loop_closure"] = time.perf_counter() - t0
+    used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
+            for T, t in zip(poses, tracks)]
+    frames = []
+    for i, (T, t, u) in enumerate(zip(poses, tracks, used)):
+        reason = t.dropped_reason
+        if T is not None and not u:
+            reason = f"failed the fusion gate (fitness {t.fitness:.2f}, inlier RMSE {t.inlier_rmse_m * 1000:.1f} mm)"
+        frames.append({"index": s.frames[i]["index"], "T_wc": None if T is None else T.tolist(),
+                       "used_for_fusion": bool(u), "fitness": float(t.fitness),
+                       "inlier_rmse_m": None if not np.isfinite(t.inlier_rmse_m) else float(t.inlier_rmse_m),
+                       "dropped_reason": reason, "relocalised": t.relocalised, "degenerate": bool(t.degenerate),
+                       "eig_ratio": None if not np.isfinite(t.eig_ratio) else float(t.eig_ratio),
+                       "keyframe": bool(t.is_keyframe)})
+    n_tracked = sum(T is not None for T in poses)
+    summary = {"frames": n, "tracked": n_tracked, "fused": int(sum(used)),
+               "keyframes": len(tracker.keyframes), "loop_edges": len(loops),
+               "relocalised": sum(t.relocalised is not None for t in tracks),
+               "degenerate": sum(t.degenerate for t in tracks)}
+    out_dir = s.recon_dir
+    traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
+    if n_tracked < MIN_TRACKED_FRACTION * n or sum(used) == 0:
+        write_json_atomic(out_dir / "trajectory.json", traj)
+        raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused; "
+                           f"see dropped_reason in {out_dir / 'trajectory.json'} and loosen the crop "
+                           f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
+    mesh, t_fuse = fuse_session(s, poses, used, cfg, progress)
+    timing.update(t_fuse)
+    summary["timing_s"] = timing
+    summary["mesh_vertices"] = len(mesh.vertices)
+    summary["mesh_triangles"] = len(mesh.triangles)
+    write_with_temp(out_dir / "mesh.ply", lambda p: o3d.io.write_triangle_mesh(p, mesh))
+    write_json_atomic(out_dir / "trajectory.json", traj)
+    return {**summary, "trajectory": str(out_dir / "trajectory.json"), "mesh": str(out_dir / "mesh.ply")}

@@ -1,0 +1,83 @@
+"""Settings of the reconstruction stage (paper defaults where the paper gives one)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ReconConfig:
+    # ---- preprocessing (paper) -----------------------------------------------------------
+    depth_min_m: float = 0.15
+    """Depth readings nearer than this are dropped (paper: 0.15 m)."""
+    depth_max_m: float = 1.20
+    """Depth readings farther than this are dropped (paper: 1.20 m)."""
+    crop_x_m: tuple = (-0.6, 0.6)
+    """Pass-through range of x in the camera frame, metres (paper: [-0.6, 0.6])."""
+    crop_y_m: tuple = (-0.6, 0.6)
+    """Pass-through range of y in the camera frame, metres (paper: [-0.6, 0.6])."""
+    plane_removal: bool = True
+    """Remove the largest plane (the table) before tracking (paper: yes). Fusion keeps it."""
+    plane_distance_m: float = 0.008
+    """RANSAC inlier distance of the plane (paper: 8 mm)."""
+    plane_iterations: int = 800
+    """RANSAC iterations (paper: 800)."""
+    plane_voxel_m: float = 0.01
+    """RANSAC runs on a cloud downsampled to this voxel (the full cloud takes seconds per frame)."""
+    plane_min_fraction: float = 0.15
+    """Only a plane holding at least this fraction of the points counts as 'large' and is removed."""
+
+    # ---- tracking ------------------------------------------------------------------------
+    pixel_stride: int = 2
+    """Back-project every n-th row and column for tracking (fusion uses every pixel)."""
+    track_voxel_m: float = 0.004
+    """Voxel size of the tracking cloud (fine stage); the coarse stage uses twice this."""
+    normal_radius_m: float = 0.015
+    """Radius of the normal estimation neighbourhood (at most 30 neighbours)."""
+    icp_max_dist_m: tuple = (0.03, 0.015)
+    """Maximum correspondence distance of the two point-to-plane ICP stages (paper: 3 cm, 1.5 cm)."""
+    icp_iterations: tuple = (30, 30)
+    """Iterations of the two ICP stages."""
+    tukey_k_m: float = 0.02
+    """Tukey loss parameter of the robust kernel (paper: k = 0.02)."""
+    min_fitness: float = 0.20
+    """Frames need ICP fitness above this to be fused (paper: 0.20)."""
+    max_inlier_rmse_m: float = 0.03
+    """Frames need an inlier RMSE below this to be fused (paper: 3 cm)."""
+    min_points: int = 500
+    """A frame with fewer tracking points than this after cropping is dropped (too little to track)."""
+    degeneracy_ratio: float = 0.01
+    """A direction of the ICP solution whose point-to-plane Hessian eigenvalue is below this fraction
+    of the largest one is weak: it is taken from the constant-velocity prior instead (ICP slides
+    along flat views without the fitness/RMSE gate noticing)."""
+    max_step_m: float = 0.10
+    """A solution more than this far from the prediction counts as a tracking failure."""
+    max_step_deg: float = 20.0
+    """A solution rotated more than this from the prediction counts as a tracking failure."""
+    keyframe_step_m: float = 0.05
+    """A new keyframe is made once the camera moved this far from the current keyframe ..."""
+    keyframe_step_deg: float = 10.0
+    """... or turned this much, or its fitness against the keyframe dropped below keyframe_fitness."""
+    keyframe_fitness: float = 0.5
+    """See keyframe_step_deg."""
+    relocalise_keyframes: int = 6
+    """A frame that fails is retried against this many recent keyframes, then by global registration."""
+
+    # ---- loop closure (beyond the paper) -------------------------------------------------
+    loop_closure: bool = True
+    """Pose-graph optimisation over keyframes with loop edges (off reproduces the paper's chain)."""
+    loop_max_dist_m: float = 0.30
+    """Keyframe pairs whose cameras are closer than this are loop candidates ..."""
+    loop_max_angle_deg: float = 45.0
+    """... and whose viewing directions differ less than this ..."""
+    loop_min_gap: int = 4
+    """... and that are at least this many keyframes apart."""
+    loop_min_fitness: float = 0.4
+    """A loop edge is kept only when its ICP fitness (at the fine distance) exceeds this."""
+
+    # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
+    voxel_size_m: float = 0.004
+    """TSDF voxel size."""
+    trunc_voxels: float = 4.0
+    """TSDF truncation distance in voxels."""
+    weight_threshold: float = 3.0
+    """Mesh extraction ignores voxels observed with less than this weight."""

@@ -1,0 +1,228 @@
+"""Frame-to-keyframe point-to-plane ICP with a degeneracy check, a constant-velocity prior and
+re-localisation after a failure.
+
+Each frame is registered to the current keyframe (fewer chained estimates than frame-to-frame,
+so less drift); a new keyframe starts when the camera has moved or the overlap has dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
+
+from core.se3 import inv_T, make_T, project_to_rotation, rotation_angle_rad
+
+from .config import ReconConfig
+from .preprocess import TrackingCloud
+
+reg = o3d.pipelines.registration
+
+
+@dataclass
+class IcpResult:
+    T_ts: np.ndarray  # source camera -> target camera
+    fitness: float
+    inlier_rmse_m: float
+    eig_ratio: float  # smallest / largest eigenvalue of the point-to-plane Hessian (1 = isotropic)
+    degenerate: bool  # weak directions were taken from the prior
+
+
+def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, cfg: ReconConfig) -> reg.RegistrationResult:
+    """Coarse-then-fine point-to-plane ICP with a Tukey kernel; returns the fine stage's result
+    (transformation maps source into target)."""
+    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.tukey_k_m))
+    T = np.asarray(T_init, dtype=np.float64)
+    res = None
+    for (s, t), dist, iters in zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)), cfg.icp_max_dist_m,
+                                   cfg.icp_iterations):
+        res = reg.registration_icp(s, t, dist, T, est, reg.ICPConvergenceCriteria(1e-6, 1e-6, iters))
+        T = np.asarray(res.transformation)
+    return res
+
+
+def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_normals: np.ndarray,
+                           k_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Gauss-Newton Hessian of the Tukey-weighted point-to-plane cost over matched pairs.
+
+    ``src_pts_t`` (N, 3) source points already in the target frame, matched to ``tgt_pts``/
+    ``tgt_normals`` (N, 3). Parameters are [L*omega, t] with the rotation about the points' centroid
+    and L their RMS radius, so rotation and translation have the same units (metres).
+    Returns (H (6, 6), centroid (3,), L)."""
+    c = src_pts_t.mean(0)
+    q = src_pts_t - c
+    L = float(np.sqrt((q ** 2).sum(1).mean())) or 1.0
+    r = ((src_pts_t - tgt_pts) * tgt_normals).sum(1)
+    w = np.where(np.abs(r) < k_m, (1 - (r / k_m) ** 2) ** 2, 0.0)
+    J = np.hstack([np.cross(q, tgt_normals) / L, tgt_normals])
+    return (J * w[:, None]).T @ J, c, L
+
+
+def constrain_weak_directions(T_icp: np.ndarray, T_prior: np.ndarray, H: np.ndarray, c: np.ndarray,
+                              L: float, ratio: float) -> tuple[np.ndarray, float, bool]:
+    """Keep the ICP update from the prior only along well-constrained directions.
+
+    The update D = T_icp @ inv(T_prior) is written as a twist about ``c`` in [L*omega, t]
+    coordinates and projected onto the eigenvectors of ``H`` whose eigenvalue is at least ``ratio``
+    times the largest. Returns (T, eig_ratio, degenerate)."""
+    lam, V = np.linalg.eigh(H)
+    lam_max = max(lam[-1], 1e-12)
+    eig_ratio = float(max(lam[0], 0.0) / lam_max)
+    if eig_ratio >= ratio:
+        return T_icp, eig_ratio, False
+    D = T_icp @ inv_T(T_prior)
+    omega = Rotation.from_matrix(D[:3, :3]).as_rotvec()
+    t_c = D[:3, :3] @ c + D[:3, 3] - c  # translation of the rotation-about-c form
+    xi = np.concatenate([omega * L, t_c])
+    strong = V[:, lam >= ratio * lam_max]
+    xi = strong @ (strong.T @ xi)
+    R = Rotation.from_rotvec(xi[:3] / L).as_matrix()
+    D2 = make_T(R, c + xi[3:] - R @ c)
+    return D2 @ T_prior, eig_ratio, True
+
+
+def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior: np.ndarray | None,
+             cfg: ReconConfig) -> IcpResult:
+    """Two-stage ICP of ``src`` onto ``tgt`` from ``T_init``; weak directions from ``T_prior``
+    (source -> target, None: keep ICP's solution)."""
+    res = icp_two_stage(src, tgt, T_init, cfg)
+    T = rigid(np.asarray(res.transformation))
+    corr = np.asarray(res.correspondence_set)
+    if len(corr) < 6:
+        return IcpResult(T, float(res.fitness), float(res.inlier_rmse), 0.0, False)
+    p = np.asarray(src.fine.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    H, c, L = point_to_plane_hessian(p, np.asarray(tgt.fine.points)[corr[:, 1]],
+                                     np.asarray(tgt.fine.normals)[corr[:, 1]], cfg.tukey_k_m)
+    if T_prior is None:
+        lam = np.linalg.eigvalsh(H)
+        return IcpResult(T, float(res.fitness), float(res.inlier_rmse), float(max(lam[0], 0) / max(lam[-1], 1e-12)), False)
+    T2, ratio, degenerate = constrain_weak_directions(T, T_prior, H, c, L, cfg.degeneracy_ratio)
+    fitness, rmse = float(res.fitness), float(res.inlier_rmse)
+    if degenerate:  # score the constrained pose, not ICP's
+        ev = reg.evaluate_registration(src.fine, tgt.fine, cfg.icp_max_dist_m[-1], T2)
+        fitness, rmse = float(ev.fitness), float(ev.inlier_rmse)
+    return IcpResult(T2, fitness, rmse, ratio, degenerate)
+
+
+def global_register(src: TrackingCloud, tgt: TrackingCloud, cfg: ReconConfig) -> np.ndarray:
+    """FPFH + RANSAC on the coarse clouds (no initial guess); returns T_ts (source -> target)."""
+    v = 2 * cfg.track_voxel_m
+    feats = [reg.compute_fpfh_feature(p.coarse, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
+             for p in (src, tgt)]
+    o3d.utility.random.seed(0)
+    res = reg.registration_ransac_based_on_feature_matching(
+        src.coarse, tgt.coarse, feats[0], feats[1], True, 3 * v,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(3 * v)],
+        reg.RANSACConvergenceCriteria(100000, 0.999))
+    return np.asarray(res.transformation)
+
+
+@dataclass
+class Keyframe:
+    frame: int  # position in the session's frame list
+    T_wc: np.ndarray
+    cloud: TrackingCloud
+    ref: int | None = None  # keyframe id this one was registered to (pose-graph odometry edge)
+    T_ref_kf: np.ndarray | None = None  # its pose in that keyframe's camera frame
+
+
+@dataclass
+class FrameTrack:
+    """Tracking result of one frame. ``T_kf_c`` is the pose relative to keyframe ``keyframe``."""
+    T_wc: np.ndarray | None
+    fitness: float = 0.0
+    inlier_rmse_m: float = float("nan")
+    eig_ratio: float = float("nan")
+    degenerate: bool = False
+    relocalised: str | None = None
+    dropped_reason: str | None = None
+    keyframe: int | None = None
+    T_kf_c: np.ndarray | None = None
+    is_keyframe: bool = False
+
+
+def rigid(T: np.ndarray) -> np.ndarray:
+    """Re-orthonormalise the rotation block: chained float products drift off SO(3), and the drift
+    grows once inverses (inv_T assumes a rotation) feed it back."""
+    return make_T(project_to_rotation(T[:3, :3]), T[:3, 3])
+
+
+def _step(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    D = inv_T(T_a) @ T_b
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle_rad(D[:3, :3])))
+
+
+@dataclass
+class Tracker:
+    """Tracks frames one after another. State: keyframes and the last two tracked poses."""
+    cfg: ReconConfig
+    keyframes: list = field(default_factory=list)
+    _last: tuple | None = None  # (frame position, T_wc) of the last tracked frame
+    _velocity: np.ndarray = field(default_factory=lambda: np.eye(4))  # camera motion per frame
+
+    def _good(self, r: IcpResult) -> bool:
+        return r.fitness > self.cfg.min_fitness and r.inlier_rmse_m < self.cfg.max_inlier_rmse_m
+
+    def track(self, pos: int, cloud: TrackingCloud) -> FrameTrack:
+        cfg = self.cfg
+        if len(cloud) < cfg.min_points:
+            return FrameTrack(None, dropped_reason=f"too few points after cropping and plane removal "
+                                                   f"({len(cloud)} < min_points {cfg.min_points})")
+        if not self.keyframes:  # the first usable frame defines the world frame
+            self.keyframes.append(Keyframe(pos, np.eye(4), cloud))
+            self._last = (pos, np.eye(4))
+            return FrameTrack(np.eye(4), 1.0, 0.0, 1.0, keyframe=0, T_kf_c=np.eye(4), is_keyframe=True)
+        last_pos, T_last = self._last
+        gap = pos - last_pos
+        T_prior = rigid(T_last @ np.linalg.matrix_power(self._velocity, gap)) if gap <= 2 else T_last
+        kid = len(self.keyframes) - 1
+        kf = self.keyframes[kid]
+        T_kc_prior = inv_T(kf.T_wc) @ T_prior
+        r = register(cloud, kf.cloud, T_kc_prior, T_kc_prior, cfg)
+        step_m, step_deg = _step(T_kc_prior, r.T_ts)
+        relocalised, why = None, None
+        if not self._good(r) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg:
+            why = (f"fitness {r.fitness:.2f}, inlier RMSE {r.inlier_rmse_m * 1000:.1f} mm, "
+                   f"{step_m * 1000:.0f} mm / {step_deg:.1f} deg from the prediction")
+            kid, r = self._relocalise(cloud, T_prior)
+            if r is None:
+                return FrameTrack(None, dropped_reason=f"tracking lost ({why}); re-localisation failed")
+            kf = self.keyframes[kid]
+            relocalised = f"against keyframe {kid} (frame {kf.frame}) after {why}"
+        T_wc = rigid(kf.T_wc @ r.T_ts)
+        out = FrameTrack(T_wc, r.fitness, r.inlier_rmse_m, r.eig_ratio, r.degenerate, relocalised,
+                         keyframe=kid, T_kf_c=r.T_ts)
+        self._velocity = inv_T(T_last) @ T_wc if gap == 1 and relocalised is None else np.eye(4)
+        self._last = (pos, T_wc)
+        step_m, step_deg = _step(kf.T_wc, T_wc)
+        if (step_m > cfg.keyframe_step_m or step_deg > cfg.keyframe_step_deg or r.fitness < cfg.keyframe_fitness
+                or relocalised is not None):
+            self.keyframes.append(Keyframe(pos, T_wc, cloud, kid, r.T_ts))
+            out.is_keyframe = True
+            out.keyframe, out.T_kf_c = len(self.keyframes) - 1, np.eye(4)
+        return out
+
+    def _relocalise(self, cloud: TrackingCloud, T_prior: np.ndarray):
+        """Retry against recent keyframes from the prediction and from each keyframe's own pose,
+        then globally (FPFH + RANSAC) against the latest. Returns (keyframe id, IcpResult) or (None, None)."""
+        cfg = self.cfg
+        best = (None, None)
+        ids = list(range(len(self.keyframes)))[::-1][:cfg.relocalise_keyframes]
+        for kid in ids:
+            kf = self.keyframes[kid]
+            for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
+                r = register(cloud, kf.cloud, T_init, None, cfg)
+                if self._good(r) and r.eig_ratio >= cfg.degeneracy_ratio and (best[1] is None or r.fitness > best[1].fitness):
+                    best = (kid, r)
+            if best[1] is not None and best[1].fitness > cfg.keyframe_fitness:
+                return best
+        if best[1] is not None:
+            return best
+        kid = ids[0]
+        T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
+        r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
+        if self._good(r) and r.eig_ratio >= cfg.degeneracy_ratio:
+            return kid, r
+        return None, None

@@ -1,0 +1,82 @@
+"""Depth image -> cropped tracking cloud in the camera frame (with normals), table plane removed."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from core.camera import PinholeCamera
+from core.errors import ShapeError
+
+from .config import ReconConfig
+
+
+def crop_depth(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> np.ndarray:
+    """(H, W) depth in metres with readings outside the depth range or the x/y pass-through box
+    (camera frame) set to 0. Returns a new float32 array."""
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    if depth_m.shape != (cam.height_px, cam.width_px):
+        raise ShapeError(f"depth is {depth_m.shape}, camera is {cam.height_px}x{cam.width_px}")
+    u = (np.arange(cam.width_px, dtype=np.float32) - cam.cx_px) / cam.fx_px  # x / z per column
+    v = (np.arange(cam.height_px, dtype=np.float32) - cam.cy_px) / cam.fy_px  # y / z per row
+    x = depth_m * u[None, :]
+    y = depth_m * v[:, None]
+    keep = ((depth_m >= cfg.depth_min_m) & (depth_m <= cfg.depth_max_m)
+            & (x >= cfg.crop_x_m[0]) & (x <= cfg.crop_x_m[1])
+            & (y >= cfg.crop_y_m[0]) & (y <= cfg.crop_y_m[1]))
+    return np.where(keep, depth_m, np.float32(0.0))
+
+
+def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, seed: int = 0):
+    """RANSAC plane on a ``plane_voxel_m`` copy of (N, 3) camera points.
+
+    Returns (plane (4,) [a, b, c, d] with unit normal, fraction of the voxel cloud on it), or
+    (None, 0.0) when there are too few points."""
+    if len(pts_c) < 3:
+        return None, 0.0
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
+    small = pcd.voxel_down_sample(cfg.plane_voxel_m)
+    if len(small.points) < 10:
+        return None, 0.0
+    o3d.utility.random.seed(seed)  # reproducible RANSAC
+    plane, inliers = small.segment_plane(cfg.plane_distance_m, 3, cfg.plane_iterations)
+    plane = np.asarray(plane, dtype=np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    return plane, len(inliers) / len(small.points)
+
+
+@dataclass
+class TrackingCloud:
+    """One frame's tracking clouds in its camera frame: ``fine`` at track_voxel_m, ``coarse`` at
+    twice that, both with normals facing the camera. ``plane`` is the removed plane or None."""
+    fine: o3d.geometry.PointCloud
+    coarse: o3d.geometry.PointCloud
+    plane: np.ndarray | None
+    plane_fraction: float
+
+    def __len__(self) -> int:
+        return len(self.fine.points)
+
+
+def _with_normals(pcd: o3d.geometry.PointCloud, radius_m: float) -> o3d.geometry.PointCloud:
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=30))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    return pcd
+
+
+def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> TrackingCloud:
+    """Tracking cloud of a *cropped* (H, W) depth image (see ``crop_depth``), camera frame."""
+    pts_c, _ = cam.back_project(depth_m, stride=cfg.pixel_stride)
+    plane, fraction = None, 0.0
+    if cfg.plane_removal:
+        plane, fraction = fit_table_plane(pts_c, cfg)
+        if plane is not None and fraction >= cfg.plane_min_fraction:
+            pts_c = pts_c[np.abs(pts_c @ plane[:3] + plane[3]) > cfg.plane_distance_m]
+        else:
+            plane = None
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
+    fine = _with_normals(pcd.voxel_down_sample(cfg.track_voxel_m), cfg.normal_radius_m)
+    coarse = fine.voxel_down_sample(2 * cfg.track_voxel_m)  # keeps (averaged) normals
+    coarse.normalize_normals()
+    return TrackingCloud(fine, coarse, plane, fraction)
