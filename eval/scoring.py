@@ -25,7 +25,7 @@ def is_flagged(frame: dict) -> bool:
 
 
 def visible_frames(label: dict) -> list[dict]:
-    return [f for f in label["frames"] if f.get("visible_px", 0) > 0]
+    return [f for f in label["frames"] if (f.get("visible_px") or 0) > 0 and f.get("T_cp") is not None]
 
 
 def score_frames(labels: dict, predictions: dict) -> tuple[list[dict], list[dict]]:

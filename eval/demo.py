@@ -1,0 +1,71 @@
+"""`demo`: a synthetic capture of the default scene, then every stage (`run`), then the report.
+
+The parts are read from the capture's reference/ files (its GAPartNet link annotation), as a user
+would define them; the synthetic truth is used only to print how far the labels are from it.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from core.errors import ToolkitError
+from core.io import read_json
+from core.session import Session
+
+from . import pipeline
+from .stamps import Stage, run_stages
+
+DEFAULT_SCENE = "drawer_cabinet"
+DEFAULT_FRAMES = 120
+ANNOTATION = Path("reference") / "link_annotation_gapartnet.json"
+REFERENCE = Path("reference") / "object.ply"
+
+
+def parts_from_annotation(session_dir: Path) -> list[pipeline.PartSpec]:
+    """One part per GAPart link of the session's reference/link_annotation_gapartnet.json."""
+    path = Path(session_dir) / ANNOTATION
+    links = read_json(path, "GAPartNet link annotation")
+    if not isinstance(links, list):
+        raise ToolkitError(f"{path}: expected a list of links (CONVENTIONS.md)")
+    specs = [pipeline.PartSpec(e["link_name"], e["category"], annotation=path, link=e["link_name"])
+             for e in links if e.get("is_gapart")]
+    if not specs:
+        raise ToolkitError(f"{path}: no link with \"is_gapart\": true")
+    return specs
+
+
+def capture_stage(out: Path, scene: str, frames: int, seed: int) -> Stage:
+    from capture import synth
+
+    stamp = out / ".stamp-capture.json"
+    if (out / "session.json").exists() and not stamp.exists():
+        raise ToolkitError(f"{out} already holds a session that `demo` did not make; give another folder "
+                           "(python cli.py demo OUT)")
+    return Stage("capture synth", stamp,
+                 lambda: synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True),
+                 inputs=[], outputs=[out / "session.json", out / REFERENCE, out / ANNOTATION],
+                 params={"scene": scene, "frames": frames, "seed": seed})
+
+
+def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0, force: bool = False,
+             progress=None, on_start=None) -> dict:
+    """Capture (if not current), then `run` with the scene's parts. Returns {"stages": per-stage
+    results, "total_s", "label_errors": labels vs truth, "scores", "report"}."""
+    from .truth import label_errors, scores_against_truth
+
+    import eval as evaluation
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    stages = run_stages([capture_stage(out, scene, frames, seed)], force=force, on_start=on_start)
+    parts = parts_from_annotation(out)
+    stages += pipeline.run(out, out / REFERENCE, parts, force=force, progress=progress,
+                           on_start=on_start)
+    total = time.perf_counter() - t0
+    session = Session.load(out)
+    labels = evaluation.load_labels(session)
+    scores = read_json(out / "eval" / "scores.json", "scores")
+    preds = evaluation.read_predictions(out / "eval" / "predictions.json")[1]
+    return {"stages": stages, "total_s": total, "parts": [p.name for p in parts],
+            "label_errors": label_errors(session, labels), "scores": scores,
+            "scores_vs_truth": scores_against_truth(session, labels, preds), "report": out / "eval" / "report.html"}

@@ -1,0 +1,172 @@
+"""`run`: recon, gt object, gt part(s), gt labels and eval in one go, skipping current stages.
+
+Each stage's stamp (eval/stamps.py) sits next to its outputs: recon/.stamp-recon.json,
+gt/.stamp-object.json, gt/parts/.stamp-part-NAME.json, gt/.stamp-labels.json, eval/.stamp-eval.json.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from core.config import config_dict
+from core.errors import ToolkitError
+from core.gapart import get_class
+from core.session import Session
+
+from .stamps import Stage, json_digest, run_stages
+
+PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    """One ``--part NAME:CLASS[:key=value...]`` (keys: annotation, link, mesh, picks, extract)."""
+    name: str
+    cls: str
+    annotation: Path | None = None
+    link: str | None = None
+    mesh: Path | None = None
+    picks: Path | None = None
+    extract: Path | None = None
+
+    def files(self) -> list[Path]:
+        return [p for p in (self.annotation, self.mesh, self.picks, self.extract) if p is not None]
+
+
+def _resolve(value: str, session_dir: Path) -> Path:
+    """A relative path is taken from the working directory if it exists there, else from the session."""
+    p = Path(value)
+    if p.is_absolute() or p.exists():
+        return p
+    return Path(session_dir) / p
+
+
+def parse_part(spec: str, session_dir: Path) -> PartSpec:
+    """Parse ``NAME:CLASS[:key=value...]``. With no source given, the part's box comes from the
+    session's reference/link_annotation_gapartnet.json (link NAME) if that file exists, else its
+    mesh from reference/parts/NAME.ply."""
+    bits = spec.split(":")
+    if len(bits) < 2 or not bits[0] or not bits[1]:
+        raise ToolkitError(f"--part {spec!r}: expected NAME:CLASS[:key=value...], e.g. "
+                           "drawer_0:slider_drawer:annotation=reference/link_annotation_gapartnet.json:link=drawer_0")
+    cls = get_class(bits[1]).name
+    kv = {}
+    for b in bits[2:]:
+        k, eq, v = b.partition("=")
+        if not eq or k not in PART_KEYS or not v:
+            raise ToolkitError(f"--part {spec!r}: {b!r} is not key=value with a key in {', '.join(PART_KEYS)}")
+        kv[k] = v
+    paths = {k: _resolve(v, session_dir) for k, v in kv.items() if k != "link"}
+    if not {"annotation", "mesh", "extract"} & set(kv):
+        ann = Path(session_dir) / "reference" / "link_annotation_gapartnet.json"
+        if ann.is_file():
+            paths["annotation"] = ann
+        else:
+            paths["mesh"] = Path(session_dir) / "reference" / "parts" / f"{bits[0]}.ply"
+    if "annotation" in paths and "link" not in kv:
+        kv["link"] = bits[0]
+    if sum(k in paths for k in ("annotation", "mesh", "extract")) != 1:
+        raise ToolkitError(f"--part {spec!r}: give exactly one of annotation=, mesh=, extract=")
+    for k, p in paths.items():
+        if not p.is_file():
+            raise ToolkitError(f"--part {spec!r}: {k} file {p} not found")
+    return PartSpec(bits[0], cls, link=kv.get("link"), **paths)
+
+
+def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], picks: Path | None = None,
+                 checkpoint: Path | None = None, configs: dict | None = None, progress=None) -> list:
+    """The five stages (one per part for `gt part`) with their inputs, outputs and settings.
+
+    ``configs``: optional resolved settings {"recon", "object", "part", "labels", "eval"}; defaults
+    otherwise. ``progress(iterable, desc, total)`` wraps loops for a progress bar."""
+    import gt_tools
+    import recon
+    from gt_tools.config import LabelConfig, ObjectConfig, PartConfig
+    from recon.config import ReconConfig
+
+    import eval as evaluation
+
+    root = Path(session_dir)
+    s = Session.load(root)
+    cfg = {"recon": ReconConfig(), "object": ObjectConfig(), "part": PartConfig(), "labels": LabelConfig(),
+           "eval": evaluation.EvalConfig(), **(configs or {})}
+    capture = [s.json_path] + [root / f[k] for f in s.frames for k in ("color", "depth")]
+    capture_digest = json_digest({k: s.data.get(k) for k in ("depth_camera", "color_camera", "T_kc", "frames")})
+    recon_out = [root / "recon" / "trajectory.json", root / "recon" / "mesh.ply"]
+    gt = root / "gt"
+
+    def bar(desc):
+        return (lambda it: progress(it, desc, len(it))) if progress else None
+
+    def recon_progress():
+        if not progress:
+            return None
+        state = {}
+
+        def cb(stage, done, total):  # recon reports (stage, done, total) after each frame
+            if state.get("stage") != stage:
+                if state.get("bar") is not None:
+                    state["bar"].close()
+                state.update(stage=stage, bar=progress(None, f"recon {stage}", total))
+            if state["bar"] is not None:
+                state["bar"].update(1)
+        return cb
+
+    stages = [
+        Stage("recon", root / "recon" / ".stamp-recon.json",
+              lambda: recon.run(root, cfg["recon"], progress=recon_progress()),
+              inputs=[p for p in capture if p != s.json_path], outputs=recon_out,
+              params={"capture": capture_digest, "config": config_dict(cfg["recon"])}),
+        Stage("gt object", gt / ".stamp-object.json",
+              lambda: gt_tools.run_object(root, reference, picks, cfg["object"], progress=bar("gt object")),
+              inputs=recon_out + [reference] + ([picks] if picks else []), outputs=[gt / "object.json"],
+              params={"reference": str(Path(reference).resolve()), "picks": str(picks), "config": config_dict(cfg["object"])}),
+    ]
+    for p in parts:
+        needs_object = p.annotation is None  # a mesh or an extract is placed through the object's pose
+        stages.append(Stage(
+            f"gt part {p.name}", gt / "parts" / f".stamp-part-{p.name}.json",
+            lambda p=p: gt_tools.run_part(root, p.name, p.cls, gapartnet=p.annotation, link=p.link, mesh_path=p.mesh,
+                                          picks_path=p.picks, extract=p.extract, cfg=cfg["part"]),
+            inputs=p.files() + ([gt / "object.json"] if needs_object else []), outputs=[gt / "parts" / f"{p.name}.json"],
+            params={"spec": {k: str(v) for k, v in p.__dict__.items()}, "config": config_dict(cfg["part"])}))
+
+    def labels_stage():  # built after the parts ran: it reads every part defined in gt/parts/
+        part_files = sorted((gt / "parts").glob("*.json"))
+        names = [f.stem for f in part_files]
+        return Stage("gt labels", gt / ".stamp-labels.json",
+                     lambda: gt_tools.run_labels(root, cfg["labels"], progress=bar("gt labels")),
+                     inputs=[root / "recon" / "trajectory.json", gt / "object.json", reference] + part_files,
+                     outputs=[gt / "labels" / f"{n}.json" for n in names],
+                     params={"capture": capture_digest, "config": config_dict(cfg["labels"])})
+
+    def eval_stage():
+        import safag
+
+        ckpt = Path(checkpoint) if checkpoint else Path(safag.__file__).parent / "checkpoints" / "safag_default.pt"
+        label_files = sorted((gt / "labels").glob("*.json"))
+        return Stage("eval", root / "eval" / ".stamp-eval.json",
+                     lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
+                     inputs=label_files + sorted((gt / "parts").glob("*.json")) + [ckpt],
+                     outputs=[root / "eval" / "scores.json", root / "eval" / "report.html"],
+                     params={"capture": capture_digest, "checkpoint": str(ckpt), "config": config_dict(cfg["eval"])})
+
+    return stages + [labels_stage, eval_stage]
+
+
+def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None = None, checkpoint: Path | None = None,
+        configs: dict | None = None, force: bool = False, progress=None, on_start=None) -> list[dict]:
+    """Bring the session's outputs up to date. Returns per stage {"name", "ran", "time_s", "result"}."""
+    if not parts:
+        raise ToolkitError("give at least one --part NAME:CLASS[:key=value...]")
+    if not Path(reference).is_file():
+        raise ToolkitError(f"{reference}: reference mesh not found")
+    if picks is not None and not Path(picks).is_file():
+        raise ToolkitError(f"{picks}: picks file not found")
+    if checkpoint is not None and not Path(checkpoint).is_file():
+        raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+    names = [p.name for p in parts]
+    if len(set(names)) != len(names):
+        raise ToolkitError(f"--part names must differ, got {names}")
+    stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress)
+    return run_stages(stages, force=force, on_start=on_start)
