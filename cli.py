@@ -219,6 +219,81 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
     typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
 
 
+def _stage_config(name: str, path: Optional[Path]):
+    """Resolved settings of one stage from an optional JSON file."""
+    if name == "recon":
+        from recon.config import ReconConfig as C
+    elif name == "eval":
+        from eval import EvalConfig as C
+    else:
+        from gt_tools import config as g
+
+        C = {"object": g.ObjectConfig, "part": g.PartConfig, "labels": g.LabelConfig}[name]
+    return _load_config(C, path)
+
+
+def _print_stage_table(stages: list) -> None:
+    typer.echo(f"{'stage':<28}{'time':>9}")
+    for r in stages:
+        took = f"{r['time_s']:.1f} s" if r["ran"] else "current"
+        typer.echo(f"{r['name']:<28}{took:>9}")
+
+
+@app.command("run")
+@user_errors
+def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"),
+            reference: Path = typer.Option(..., help="Reference mesh of the object (its own frame)"),
+            part: List[str] = typer.Option(..., help="NAME:CLASS[:annotation=F:link=L | :mesh=M[:picks=P] | :extract=E]; repeat per part"),
+            picks: Optional[Path] = typer.Option(None, help="Point picks for `gt object`"),
+            checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
+            force: bool = typer.Option(False, help="Redo every stage even if its outputs are current"),
+            recon_config: Optional[Path] = typer.Option(None, help="JSON of ReconConfig settings"),
+            eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings")):
+    """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current."""
+    from eval import pipeline
+
+    specs = [pipeline.parse_part(p, session) for p in part]
+    configs = {"recon": _stage_config("recon", recon_config), "eval": _stage_config("eval", eval_config)}
+    stages = pipeline.run(session, reference, specs, picks=picks, checkpoint=checkpoint, configs=configs, force=force,
+                          progress=_tqdm_progress, on_start=lambda name: typer.echo(f"-> {name}"))
+    _print_stage_table(stages)
+    from core.io import read_json
+
+    _print_scores(read_json(session / "eval" / "scores.json", "scores"))
+    typer.echo(f"report: {session / 'eval' / 'report.html'}")
+
+
+@app.command("demo")
+@user_errors
+def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the demo session"),
+             scene: str = typer.Option("drawer_cabinet", help="Synthetic scene"),
+             frames: int = typer.Option(120, help="Frames to capture"),
+             seed: int = typer.Option(0, help="Scene and camera-path seed"),
+             force: bool = typer.Option(False, help="Redo every stage")):
+    """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth)."""
+    from eval.demo import run_demo
+
+    res = run_demo(out, scene=scene, frames=frames, seed=seed, force=force, progress=_tqdm_progress,
+                   on_start=lambda name: typer.echo(f"-> {name}"))
+    _print_stage_table(res["stages"])
+    typer.echo(f"{'total':<28}{res['total_s']:>7.1f} s")
+    le = res["label_errors"]
+    if le:
+        typer.echo("labels against the synthetic truth (the labelling pipeline's own error):")
+        for name, p in le["per_part"].items():
+            if p.get("n"):
+                typer.echo(f"  {name:<24} {p['class']:<20} {p['n']:>4} frames  rot {p['rot_err_deg']:.2f} deg "
+                           f"(median {p['rot_err_median_deg']:.2f})  trans {10 * p['trans_err_cm']:.1f} mm "
+                           f"(median {10 * p['trans_err_median_cm']:.1f})")
+    _print_scores(res["scores"])
+    vt = res["scores_vs_truth"]
+    if vt and vt["overall"].get("n"):
+        o, ol = vt["overall"], res["scores"]["summary"]["overall"]
+        typer.echo(f"the same predictions against the true poses: 10deg10cm {100 * o['acc_10deg10cm']:.1f}% "
+                   f"(against the labels {100 * ol['acc_10deg10cm']:.1f}%)")
+    typer.echo(f"report: {res['report']}")
+
+
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
