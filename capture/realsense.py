@@ -158,11 +158,11 @@ def open_device(settings: RealSenseSettings, record_bag: Path | None = None, ctx
 
 
 def run(out, settings: RealSenseSettings = RealSenseSettings(), overwrite: bool = False, on_frame=None,
-        open_source=open_device, record_bag=None):
+        open_source=None, record_bag=None):
     """Capture ``settings.frames`` frames into session ``out``. ``open_source(settings, record_bag)``
     gives the frame source (tests pass a software camera's). ``record_bag``: also record the
     full-rate streams to this .bag. Returns the loop result (kept, stopped_by, error)."""
-    src = open_source(settings, record_bag)
+    src = (open_source or open_device)(settings, record_bag)
     info = {"source": "realsense", "settings": config_dict(settings),
             "record_bag": None if record_bag is None else str(record_bag)}
     return capture_to_session(src, out, info, settings.fps, settings.warmup, settings.frames, overwrite, on_frame)

@@ -138,12 +138,17 @@ class PipelineSource:
         while True:
             if self.playback is None:
                 fs = self.pipeline.wait_for_frames(self.timeout_ms)
-            else:
-                ok, fs = self.pipeline.try_wait_for_frames(self.timeout_ms)
-                if not ok:
+            else:  # short waits: the end of a recording shows only as "stopped" after a timeout
+                waited_ms = 0
+                while True:
+                    ok, fs = self.pipeline.try_wait_for_frames(100)
+                    if ok:
+                        break
                     if self.playback.current_status() == rs.playback_status.stopped:
                         return None
-                    raise RuntimeError(f"no frame within {self.timeout_ms} ms while playing {self.what}")
+                    waited_ms += 100
+                    if waited_ms >= self.timeout_ms:
+                        raise RuntimeError(f"no frame within {self.timeout_ms} ms while playing {self.what}")
             frame = frame_from_frameset(fs, self.what)
             if frame is not None:
                 return frame

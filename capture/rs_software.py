@@ -127,7 +127,9 @@ class SoftwareCamera:
     def source(self, frames, stamps_ms, fail_after: int | None = None, interrupt_after: int | None = None):
         """A frame source (see rs_frames) that pushes ``frames`` one by one through a syncer, like a
         live camera. ``fail_after``/``interrupt_after`` n framesets it raises RuntimeError (an
-        unplugged camera, as pyrealsense2 reports it) / KeyboardInterrupt (Ctrl-C)."""
+        unplugged camera, as pyrealsense2 reports it) / KeyboardInterrupt (Ctrl-C).
+        Start ``stamps_ms`` at 0: measured with 2.56.5, the SDK's syncer pairs software frames only
+        intermittently for a while when the device clock starts later (colour-only framesets)."""
         return _SyncerSource(self, list(frames), list(stamps_ms), fail_after, interrupt_after)
 
 
