@@ -237,6 +237,7 @@ def import_tum(src, out, settings: TumSettings = TumSettings(), overwrite: bool 
     t_rgb = np.array([float(r[0]) for r in rgb])
     t_depth = np.array([float(r[0]) for r in depth])
     pairs = associate(t_depth, t_rgb, settings.max_dt_s)
+    no_colour = len(depth) - len(pairs)
     gt_path = src / "groundtruth.txt"
     poses, dropped = None, 0
     if gt_path.is_file():
@@ -276,7 +277,7 @@ def import_tum(src, out, settings: TumSettings = TumSettings(), overwrite: bool 
     info = {"source": "tum", "path": str(src.resolve()), "intrinsics": key, "settings": config_dict(settings)}
     with staged_output(out, overwrite) as tmp:
         _write_frames(tmp, cal, frames, info, poses)
-    report = (f"{len(pairs)} of {len(depth)} depth frames paired with colour within {settings.max_dt_s} s"
-              + (f", {dropped} left out for want of a pose" if poses is not None else ", no groundtruth.txt")
+    report = (f"{len(pairs)} of {len(depth)} depth frames ({no_colour} without colour within {settings.max_dt_s} s, "
+              + (f"{dropped} without a pose)" if poses is not None else "no groundtruth.txt)")
               + f"; intrinsics {key}")
     return Session.load(out), report
