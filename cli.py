@@ -157,6 +157,35 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
 
     from recon import run
     from recon.config import ReconConfig
+@capture_app.command("synth")
+@user_errors
+def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
+                  scene: str = typer.Option("drawer_cabinet", help="drawer_cabinet | storage_box | laptop | bucket | button_panel"),
+                  frames: int = typer.Option(120, help="frames in the 360-degree scan"),
+                  seed: int = typer.Option(0, help="seed of the object's shape, state and placement, the path and the noise"),
+                  overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
+                  config: Optional[Path] = typer.Option(None, help="JSON file of SynthConfig settings")):
+    """Synthetic L515 scan (ray cast) of an articulated object on a table, with the full truth."""
+    from capture.synth import SCENE_NAMES, SynthConfig, run
+    from core.config import load_config
+    from core.errors import ToolkitError
+
+    if scene not in SCENE_NAMES:
+        raise ToolkitError(f"unknown scene {scene!r}; choose one of: {', '.join(SCENE_NAMES)}")
+    from tqdm import tqdm
+
+    cfg = load_config(SynthConfig, config, frames=frames)
+    bar = tqdm(total=cfg.frames, unit="frame", leave=False)
+    try:
+        s = run(out, scene, cfg.frames, seed, cfg, overwrite=overwrite, progress=lambda i, n: bar.update(1))
+    finally:
+        bar.close()
+    parts = s.ground_truth["objects"][0]["parts"]
+    typer.echo(f"rendered {len(s)} frames of {scene} (seed {seed}) into {out}: "
+               f"{s.depth_camera.width_px}x{s.depth_camera.height_px} depth, {len(parts)} parts: "
+               + ", ".join(f"{p['name']} ({p['class']})" for p in parts))
+
+
 
     cfg = _load_config(ReconConfig, config)
     bars = {}

@@ -1,0 +1,395 @@
+"""Synthetic L515: Open3D ray casting (CPU) of an object on a textured table, L515-like depth noise,
+a shaded colour image from the colour camera, and a 360-degree hand-held scan trajectory.
+
+World frame w: the table top is the plane z = 0, z up. Depth camera c and colour camera k use
+OpenCV axes (x right, y down, z forward); ``T_kc`` maps depth-camera points into the colour camera.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from core.camera import L515_DEPTH, L515_DEPTH_SCALE_M, PinholeCamera
+from core.se3 import inv_T, look_at_T_wc, make_T, rot_axis_angle
+from . import shapes as S
+
+# L515 colour stream at 1280x720 (typical factory calibration) and its depth -> colour extrinsics:
+# a 1.4 cm baseline along y, a few mm along z, a fraction of a degree of rotation.
+L515_COLOR_1280 = PinholeCamera(1280, 720, 907.5, 907.9, 651.6, 365.2)
+_R_KC = rot_axis_angle([0.3, -1.0, 0.2], np.radians(0.25))
+L515_T_KC = tuple(map(tuple, make_T(_R_KC, [0.0003, 0.0141, -0.0046]).round(9)))
+
+# geometry roles in the ray-cast world (index = Open3D geometry id)
+TABLE, FLOOR, OBJECT = 0, 1, 2
+# part-id image values (truth/part_ids/*.png)
+ID_NONE, ID_TABLE, ID_BODY, ID_PART0 = 0, 1, 2, 10
+
+
+def _camera(v) -> PinholeCamera:
+    return PinholeCamera.from_dict(v) if isinstance(v, dict) else v
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Settings of the synthetic camera (defaults: an Intel L515 at 1024x768 hand-held around the
+    object, as in the paper's capture)."""
+    frames: int = 120  # frames in the scan (one full 360-degree orbit)
+    fps: float = 30.0  # frame rate for the time stamps
+    depth_camera: PinholeCamera = L515_DEPTH  # full-resolution depth intrinsics
+    depth_scale_m: float = L515_DEPTH_SCALE_M  # metres per raw depth unit (L515: 0.25 mm)
+    color_camera: PinholeCamera = L515_COLOR_1280  # full-resolution colour intrinsics
+    T_kc: tuple = L515_T_KC  # 4x4 depth -> colour camera
+    resolution_scale: float = 1.0  # render both cameras at this fraction of their size (tests: 0.25)
+    radius_range_m: tuple = (0.45, 0.70)  # camera distance to the object centre, varies along the orbit
+    fit_radius_factor: float = 1.8  # ... but at least this times the object's bounding radius
+    radius_cycles: float = 1.0  # radius oscillations per orbit
+    elevation_range_deg: tuple = (20.0, 50.0)  # camera elevation above the table, sinusoidal
+    elevation_cycles: float = 2.0  # elevation oscillations per orbit
+    jitter_pos_m: float = 0.004  # hand-held wobble of the camera position (std, smooth over frames)
+    jitter_rot_deg: float = 0.6  # hand-held wobble of the camera orientation (std)
+    jitter_target_m: float = 0.01  # wander of the aim point (std)
+    min_range_m: float = 0.25  # L515 minimum range: nearer readings are missing
+    max_range_m: float = 9.0  # L515 maximum range
+    noise_sigma0_m: float = 0.0005  # depth noise std at zero range ...
+    noise_sigma_per_m2: float = 0.0015  # ... growing with range squared (1 m: 2 mm)
+    noise_incidence_gain: float = 0.5  # std x (1 + gain (1/cos(incidence) - 1)), capped at x4
+    grazing_start_deg: float = 70.0  # incidence where readings start to go missing ...
+    grazing_full_deg: float = 82.0  # ... and beyond which they are all missing
+    edge_jump_m: float = 0.015  # a depth step larger than this between neighbours is an edge
+    edge_width_px: int = 2  # pixels either side of an edge that are affected (full resolution)
+    edge_drop_prob: float = 0.5  # chance an edge pixel has no reading
+    edge_mixed_prob: float = 0.15  # chance an edge pixel reads between fore- and background
+    speckle_drop_prob: float = 0.002  # random missing readings anywhere
+    light_dir_w: tuple = (0.35, 0.25, 1.0)  # direction towards the (ceiling) light, world frame
+    ambient: float = 0.35  # ambient light level
+    diffuse: float = 0.7  # diffuse light level
+    shadows: bool = True  # cast shadows from the light (one more ray cast per colour frame)
+    color_noise_sigma: float = 2.0  # colour sensor noise, 8-bit levels
+    table_size_m: tuple = (1.2, 0.8)  # table top extents (x, y), world frame
+    table_thickness_m: float = 0.03
+    floor_z_m: float = -0.74  # floor height (seen past the table edges)
+    object_offset_m: float = 0.08  # max object offset from the table centre in x and y
+
+    def __post_init__(self):  # JSON config files give dicts and lists
+        object.__setattr__(self, "depth_camera", _camera(self.depth_camera))
+        object.__setattr__(self, "color_camera", _camera(self.color_camera))
+        object.__setattr__(self, "T_kc", tuple(tuple(float(x) for x in r) for r in self.T_kc))
+
+    @property
+    def depth_cam(self) -> PinholeCamera:
+        """Depth camera at ``resolution_scale``."""
+        return self.depth_camera if self.resolution_scale == 1 else self.depth_camera.scaled(self.resolution_scale)
+
+    @property
+    def color_cam(self) -> PinholeCamera:
+        return self.color_camera if self.resolution_scale == 1 else self.color_camera.scaled(self.resolution_scale)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ---- world ----------------------------------------------------------------------------------
+
+@dataclass
+class World:
+    """The ray-cast world: table (id 0), floor (id 1), object (id 2), plus what shading needs."""
+    raycaster: object  # o3d.t.geometry.RaycastingScene
+    face_rgb: list  # per geometry (F_g, 3) float32 albedo in [0, 1]
+    face_part: np.ndarray  # (F_object,) part index or -1 (body)
+    table_texture: np.ndarray  # (Ht, Wt, 3) float32 albedo of the table top
+    table_size_m: tuple
+    T_wo: np.ndarray
+    wave: np.ndarray = field(default_factory=lambda: np.zeros((3, 4)))  # surface mottling (dir, phase)
+
+
+def make_raycaster(meshes) -> tuple:
+    """An Open3D ``RaycastingScene`` of trimesh meshes (world frame). Returns (scene, geometry ids)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    ids = [scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
+                               o3d.core.Tensor(np.asarray(m.faces, np.uint32))) for m in meshes]
+    return scene, ids
+
+
+def table_meshes(cfg: SynthConfig) -> tuple:
+    """(table with legs, floor) meshes in the world frame, table top at z = 0."""
+    sx, sy = cfg.table_size_m
+    top = S.box([sx, sy, cfg.table_thickness_m], [0, 0, -cfg.table_thickness_m / 2])
+    legs = [S.box_between([x - 0.025, y - 0.025, cfg.floor_z_m], [x + 0.025, y + 0.025, -cfg.table_thickness_m + 1e-4])
+            for x in (-sx / 2 + 0.06, sx / 2 - 0.06) for y in (-sy / 2 + 0.06, sy / 2 - 0.06)]
+    floor = S.box([6.0, 6.0, 0.05], [0, 0, cfg.floor_z_m - 0.025])
+    return S.concat([top] + legs), floor
+
+
+def table_texture(rng, size_m: tuple, texel_m: float = 0.001) -> np.ndarray:
+    """A wood-like table top albedo (Ht, Wt, 3) float32: grain plus multi-scale mottling, so colour
+    odometry finds features everywhere. Row = world y, column = world x."""
+    import cv2
+
+    w, h = int(round(size_m[0] / texel_m)), int(round(size_m[1] / texel_m))
+    noise = np.zeros((h, w), np.float32)
+    for cells, amp in ((6, 0.5), (24, 0.3), (96, 0.25), (384, 0.15)):
+        g = rng.normal(size=(max(2, int(cells * h / w)), cells)).astype(np.float32)
+        noise += amp * cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC)
+    yy = np.arange(h, dtype=np.float32)[:, None] * texel_m
+    grain = np.sin(2 * np.pi * (yy * rng.uniform(25, 45) + 0.25 * noise))  # streaks along x
+    shade = 1.0 + 0.10 * grain + 0.12 * noise
+    base = np.array(rng.choice([(0.62, 0.45, 0.30), (0.75, 0.62, 0.45), (0.50, 0.36, 0.24)]), np.float32)
+    return np.clip(shade[..., None] * base, 0, 1).astype(np.float32)
+
+
+def make_world(scene, T_wo: np.ndarray, rng, cfg: SynthConfig) -> World:
+    """Place ``scene.object_mesh`` on the table at ``T_wo`` and build the ray caster."""
+    table, floor = table_meshes(cfg)
+    obj = scene.object_mesh.copy()
+    obj.apply_transform(T_wo)
+    raycaster, ids = make_raycaster([table, floor, obj])
+    assert ids == [TABLE, FLOOR, OBJECT]
+    rgb = [np.tile(np.float32([0.42, 0.30, 0.20]), (len(table.faces), 1)),
+           np.tile(np.float32([0.55, 0.55, 0.52]), (len(floor.faces), 1)),
+           scene.object_mesh.visual.face_colors[:, :3].astype(np.float32) / 255]
+    d = rng.normal(size=(3, 3))
+    wave = np.c_[d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(20, 60, (3, 1)), rng.uniform(0, 6.3, 3)]
+    return World(raycaster, rgb, scene.face_part, table_texture(rng, cfg.table_size_m), cfg.table_size_m, T_wo, wave)
+
+
+def place_object(rng, cfg: SynthConfig) -> np.ndarray:
+    """T_wo: a seed-dependent yaw and offset on the table top."""
+    off = rng.uniform(-cfg.object_offset_m, cfg.object_offset_m, 2)
+    return make_T(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), [off[0], off[1], 0.0])
+
+
+# ---- ray casting ----------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=4)
+def _pixel_dirs(camera: PinholeCamera) -> np.ndarray:
+    """(H*W, 3) float32 camera-frame ray directions with z = 1 (row-major pixels)."""
+    uu, vv = np.meshgrid(np.arange(camera.width_px, dtype=np.float32), np.arange(camera.height_px, dtype=np.float32))
+    d = np.stack([(uu - camera.cx_px) / camera.fx_px, (vv - camera.cy_px) / camera.fy_px, np.ones_like(uu)], -1)
+    return d.reshape(-1, 3).astype(np.float32)
+
+
+def camera_rays(camera: PinholeCamera, T_wc: np.ndarray) -> np.ndarray:
+    """(H, W, 6) float32 rays [origin_w, dir_w], directions with unit camera-z so t = z-depth."""
+    d_c = _pixel_dirs(camera)
+    rays = np.empty((d_c.shape[0], 6), np.float32)
+    rays[:, :3] = np.asarray(T_wc[:3, 3], np.float32)
+    R = np.asarray(T_wc[:3, :3], np.float32)
+    for j in range(3):  # column arithmetic: much faster than a (N, 3) @ (3, 3) matmul here
+        rays[:, 3 + j] = d_c[:, 0] * R[j, 0] + d_c[:, 1] * R[j, 1] + R[j, 2]
+    return rays.reshape(camera.height_px, camera.width_px, 6)
+
+
+def cast(raycaster, rays: np.ndarray) -> dict:
+    """Cast (..., 6) rays. Returns t (...) float32 (inf = no hit), geometry_id, triangle_id
+    (H, W) int64 (-1 = no hit), normal_w (H, W, 3) float32."""
+    import open3d as o3d
+
+    ans = raycaster.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))
+    gid = ans["geometry_ids"].numpy().astype(np.int64)
+    miss = gid == o3d.t.geometry.RaycastingScene.INVALID_ID
+    gid[miss] = -1
+    tid = ans["primitive_ids"].numpy().astype(np.int64)
+    tid[miss] = -1
+    return {"t": ans["t_hit"].numpy(), "geometry_id": gid, "triangle_id": tid,
+            "normal_w": ans["primitive_normals"].numpy()}
+
+
+def render_depth(raycaster, camera: PinholeCamera, T_wc: np.ndarray) -> tuple:
+    """Noise-free depth of one view. Returns depth_m (H, W) float32 (0 = no hit), geometry_id (H, W)
+    int64 (-1 = none), triangle_id (H, W) int64 (-1 = none), normal_w (H, W, 3) float32 (world)."""
+    hit = cast(raycaster, camera_rays(camera, T_wc))
+    depth = np.where(np.isfinite(hit["t"]), hit["t"], 0.0).astype(np.float32)
+    return depth, hit["geometry_id"], hit["triangle_id"], hit["normal_w"]
+
+
+def incidence_cos(camera: PinholeCamera, T_wc: np.ndarray, normal_w: np.ndarray) -> np.ndarray:
+    """(H, W) |cos| of the angle between each pixel's ray and the surface normal (world)."""
+    d_c = _pixel_dirs(camera)
+    R = np.asarray(T_wc[:3, :3], np.float32)
+    n = normal_w.reshape(-1, 3)
+    n_c = [n[:, 0] * R[0, j] + n[:, 1] * R[1, j] + n[:, 2] * R[2, j] for j in range(3)]  # R^T n
+    dot = d_c[:, 0] * n_c[0] + d_c[:, 1] * n_c[1] + n_c[2]
+    norm = np.sqrt(d_c[:, 0] ** 2 + d_c[:, 1] ** 2 + 1)
+    return (np.abs(dot) / norm).reshape(normal_w.shape[:-1])
+
+
+def depth_edges(depth_m: np.ndarray, jump_m: float, width_px: int) -> np.ndarray:
+    """(H, W) bool: pixels within ``width_px`` of a depth step larger than ``jump_m`` (a missing
+    reading counts as far away)."""
+    import cv2
+
+    d = np.where(depth_m > 0, depth_m, 100.0).astype(np.float32)
+    k = np.ones((3, 3), np.uint8)
+    step = (cv2.dilate(d, k) - cv2.erode(d, k)) > jump_m
+    if width_px > 1:
+        step = cv2.dilate(step.astype(np.uint8), np.ones((2 * width_px - 1,) * 2, np.uint8)) > 0
+    return step
+
+
+def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.ndarray, rng,
+               cfg: SynthConfig) -> np.ndarray:
+    """L515-like measured depth from clean depth (H, W) float32 metres, 0 = no hit.
+
+    Gaussian range noise with std (sigma0 + k z^2), larger at oblique incidence; readings missing
+    at grazing incidence (ramping from grazing_start_deg to grazing_full_deg), at depth edges
+    (some of the rest read between fore- and background: flying pixels), at random, and outside the
+    sensor's range. Quantisation to depth units happens on writing (``to_raw``)."""
+    import cv2
+
+    z = depth_m.astype(np.float64)
+    valid = (z >= cfg.min_range_m) & (z <= cfg.max_range_m)
+    c = np.clip(incidence_cos, 1e-3, 1.0)
+    gain = np.minimum(1 + cfg.noise_incidence_gain * (1 / c - 1), 4.0)
+    sigma = (cfg.noise_sigma0_m + cfg.noise_sigma_per_m2 * z ** 2) * gain
+    out = z + sigma * rng.standard_normal(z.shape)
+    angle = np.degrees(np.arccos(c))
+    p_graze = np.clip((angle - cfg.grazing_start_deg) / max(cfg.grazing_full_deg - cfg.grazing_start_deg, 1e-6), 0, 1)
+    u = rng.random((3,) + z.shape)
+    drop = (u[0] < p_graze) | (u[2] < cfg.speckle_drop_prob)
+    edge_drop = edge_mask & (u[1] < cfg.edge_drop_prob)
+    mixed = edge_mask & ~edge_drop & (u[1] < cfg.edge_drop_prob + cfg.edge_mixed_prob)
+    if mixed.any():  # flying pixels: somewhere between this depth and the farthest neighbour's
+        far = cv2.dilate(depth_m.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.float64)
+        t = rng.random(z.shape)
+        out = np.where(mixed & (far > 0), z + t * (far - z), out)
+    out[~valid | drop | edge_drop] = 0.0
+    return out.astype(np.float32)
+
+
+def to_raw(depth_m: np.ndarray, depth_scale_m: float) -> np.ndarray:
+    """Quantise metres to uint16 depth units (0 = no reading; beyond the 16-bit range: none)."""
+    raw = np.round(depth_m.astype(np.float64) / depth_scale_m)
+    raw[(raw > 65535) | ~np.isfinite(raw)] = 0
+    return raw.astype(np.uint16)
+
+
+def part_id_image(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray) -> np.ndarray:
+    """(H, W) uint16: 0 nothing or floor, 1 table, 2 object body, 10 + k part k."""
+    out = np.zeros(geometry_id.shape, np.uint16)
+    out[geometry_id == TABLE] = ID_TABLE
+    on = geometry_id == OBJECT
+    k = world.face_part[triangle_id[on]]
+    out[on] = np.where(k < 0, ID_BODY, ID_PART0 + k).astype(np.uint16)
+    return out
+
+
+# ---- colour -----------------------------------------------------------------------------------
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Sample (H, W, C) ``img`` at N float pixel positions (x = column, y = row), edges clamped."""
+    h, w = img.shape[:2]
+    x = np.clip(x, 0, w - 1.001)
+    y = np.clip(y, 0, h - 1.001)
+    x0, y0 = x.astype(np.int64), y.astype(np.int64)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bot = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    return (top * (1 - fy) + bot * fy).astype(np.float32)
+
+
+def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 albedo of N hits (geometry ids, triangle ids, world points (N, 3)):
+    per-face colours, the table-top texture, a tiled floor, faint mottling elsewhere."""
+    offsets = np.cumsum([0] + [len(c) for c in world.face_rgb])
+    alb = np.concatenate(world.face_rgb)[offsets[gid] + tid]
+    top = (gid == TABLE) & (np.abs(p_w[:, 2]) < 1e-3)
+    if top.any():
+        tex = world.table_texture
+        sx, sy = world.table_size_m
+        q = p_w[top]
+        alb[top] = _bilinear(tex, (q[:, 0] + sx / 2) / sx * tex.shape[1] - 0.5, (q[:, 1] + sy / 2) / sy * tex.shape[0] - 0.5)
+    fl = gid == FLOOR
+    if fl.any():  # 30 cm tiles with dark grout
+        q = np.mod(p_w[fl, :2], 0.3)
+        alb[fl] *= np.where(q.min(1) < 0.004, 0.5, 1.0).astype(np.float32)[:, None]
+    rest = ~top  # faint surface mottling on everything but the textured table top
+    q = p_w[rest]
+    mottle = 1.0 + 0.03 * np.sin(q @ world.wave[:, :3].T.astype(np.float32) + world.wave[:, 3].astype(np.float32)).sum(1)
+    alb[rest] *= mottle[:, None]
+    return alb
+
+
+def shade_color(world: World, camera: PinholeCamera, T_wk: np.ndarray, rng, cfg: SynthConfig) -> np.ndarray:
+    """(H, W, 3) uint8 BGR image seen by the colour camera at ``T_wk``: Lambertian + ambient under a
+    fixed ceiling light (with cast shadows), per-part/body colours, a textured table, sensor noise."""
+    rays = camera_rays(camera, T_wk).reshape(-1, 6)
+    hit = cast(world.raycaster, rays)
+    ok = np.isfinite(hit["t"])
+    r = rays[ok]
+    p_w = r[:, :3] + hit["t"][ok][:, None] * r[:, 3:]
+    n = hit["normal_w"][ok]
+    n *= np.where(np.sum(n * r[:, 3:], 1) > 0, -1.0, 1.0).astype(np.float32)[:, None]  # face the camera
+    light = np.asarray(cfg.light_dir_w, np.float64)
+    light = (light / np.linalg.norm(light)).astype(np.float32)
+    lam = np.clip(n @ light, 0, None)
+    if cfg.shadows:
+        sr = np.concatenate([p_w + 0.002 * n, np.broadcast_to(light, p_w.shape)], 1)
+        lam *= ~np.isfinite(cast(world.raycaster, sr)["t"])
+    lit = _albedo(world, hit["geometry_id"][ok], hit["triangle_id"][ok], p_w) * (cfg.ambient + cfg.diffuse * lam)[:, None]
+    H, W = camera.height_px, camera.width_px
+    img = np.empty((H * W, 3), np.float32)
+    img[:] = np.float32([0.75, 0.78, 0.82]) * np.repeat(np.linspace(0.9, 0.6, H, dtype=np.float32), W)[:, None]  # a far, dim wall
+    img[ok] = lit
+    img = img.reshape(H, W, 3)[..., ::-1] * 255  # RGB -> BGR
+    img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cfg.color_noise_sigma)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+# ---- one view and the trajectory --------------------------------------------------------------
+
+def render_view(world: World, T_wc: np.ndarray, rng, cfg: SynthConfig) -> dict:
+    """Render one frame at depth-camera pose ``T_wc``. Returns depth_raw (H, W) uint16,
+    depth_m (H, W) float32 (noisy, before quantisation), depth_clean_m (H, W) float32,
+    color_bgr (Hk, Wk, 3) uint8, part_ids (H, W) uint16 (noise-free truth)."""
+    cam = cfg.depth_cam
+    depth, gid, tid, normal = render_depth(world.raycaster, cam, T_wc)
+    cos = incidence_cos(cam, T_wc, normal)
+    width = max(1, int(round(cfg.edge_width_px * cfg.resolution_scale)))
+    noisy = l515_noise(depth, cos, depth_edges(depth, cfg.edge_jump_m, width), rng, cfg)
+    T_wk = T_wc @ inv_T(np.asarray(cfg.T_kc))
+    color = shade_color(world, cfg.color_cam, T_wk, rng, cfg)
+    return {"depth_raw": to_raw(noisy, cfg.depth_scale_m), "depth_m": noisy, "depth_clean_m": depth,
+            "color_bgr": color, "part_ids": part_id_image(world, gid, tid)}
+
+
+def _smooth_noise(rng, n: int, dims: int, sigma_frames: float = 4.0) -> np.ndarray:
+    """(n, dims) zero-mean unit-std noise, smooth over frames (circular Gaussian filter)."""
+    x = rng.standard_normal((n, dims))
+    if n < 3:
+        return x
+    k = np.arange(n)
+    k = np.minimum(k, n - k)
+    w = np.exp(-0.5 * (k / sigma_frames) ** 2)
+    y = np.real(np.fft.ifft(np.fft.fft(x, axis=0) * np.fft.fft(w)[:, None], axis=0))
+    return (y - y.mean(0)) / (y.std(0) + 1e-12)
+
+
+def scan_trajectory(n_frames: int, rng, cfg: SynthConfig, target_w=(0.0, 0.0, 0.15),
+                    object_radius_m: float = 0.2) -> np.ndarray:
+    """(n, 4, 4) T_wc: one 360-degree orbit around ``target_w`` (world), elevation and radius varying
+    sinusoidally, smooth hand-held jitter, always aimed at the target. The radius is at least
+    ``fit_radius_factor`` times ``object_radius_m`` so the object fits the view."""
+    s = np.arange(n_frames) / max(n_frames, 1)
+    az = rng.uniform(0, 2 * np.pi) + (1 if rng.uniform() < 0.5 else -1) * 2 * np.pi * s
+    e0, e1 = np.radians(cfg.elevation_range_deg)
+    elev = (e0 + e1) / 2 + (e1 - e0) / 2 * np.sin(2 * np.pi * cfg.elevation_cycles * s + rng.uniform(0, 2 * np.pi))
+    r_lo = max(cfg.radius_range_m[0], cfg.fit_radius_factor * object_radius_m)
+    r_hi = max(cfg.radius_range_m[1], r_lo + 0.05)
+    r = (r_lo + r_hi) / 2 + (r_hi - r_lo) / 2 * np.sin(2 * np.pi * cfg.radius_cycles * s + rng.uniform(0, 2 * np.pi))
+    target = np.asarray(target_w, float)
+    eye = target + np.c_[r * np.cos(elev) * np.cos(az), r * np.cos(elev) * np.sin(az), r * np.sin(elev)]
+    eye += cfg.jitter_pos_m * _smooth_noise(rng, n_frames, 3)
+    aim = target + cfg.jitter_target_m * _smooth_noise(rng, n_frames, 3)
+    wob = np.radians(cfg.jitter_rot_deg) * _smooth_noise(rng, n_frames, 3)
+    out = np.empty((n_frames, 4, 4))
+    for i in range(n_frames):
+        T = look_at_T_wc(eye[i], aim[i])
+        ang = np.linalg.norm(wob[i])
+        out[i] = T @ make_T(rot_axis_angle(wob[i], ang)) if ang > 0 else T
+    return out
