@@ -68,19 +68,30 @@ def _capture_outcome(res, out: Path, wanted: int = 0) -> None:
     typer.echo(f"captured {msg}{short}")
 
 
-def _frame_bar(total: Optional[int], unit: str = "frame"):
-    from tqdm import tqdm
+class _FrameBar:
+    """A tqdm bar that appears with the first frame (not before the device is open)."""
 
-    bar = tqdm(total=total, unit=unit, leave=False)
-    return bar, (lambda kept, stamp_s: bar.update(1))
+    def __init__(self, total: Optional[int]):
+        self.total, self.bar = total, None
+
+    def __call__(self, kept: int, stamp_s: float) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, unit="frame", leave=False)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 @capture_app.command("realsense")
 @user_errors
 def capture_realsense(out: Path = typer.Argument(..., help="new session folder"),
-                      frames: int = typer.Option(120, help="frames to keep"),
-                      fps: float = typer.Option(4.0, help="frames kept per second (device clock)"),
-                      warmup: int = typer.Option(30, help="framesets dropped first (auto-exposure)"),
+                      frames: Optional[int] = typer.Option(None, help="frames to keep [120]"),
+                      fps: Optional[float] = typer.Option(None, help="frames kept per second, device clock [4]"),
+                      warmup: Optional[int] = typer.Option(None, help="framesets dropped first, auto-exposure [30]"),
                       record_bag: Optional[Path] = typer.Option(None, help="also record the full-rate streams to this .bag"),
                       serial: str = typer.Option("", help="camera serial when several are attached"),
                       overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
@@ -90,9 +101,9 @@ def capture_realsense(out: Path = typer.Argument(..., help="new session folder")
     from core.config import load_config
 
     cfg = load_config(RealSenseSettings, config, frames=frames, fps=fps, warmup=warmup, serial=serial or None)
-    bar, tick = _frame_bar(cfg.frames)
+    bar = _FrameBar(cfg.frames)
     try:
-        res = run(out, cfg, overwrite=overwrite, on_frame=tick, record_bag=record_bag)
+        res = run(out, cfg, overwrite=overwrite, on_frame=bar, record_bag=record_bag)
     finally:
         bar.close()
     _capture_outcome(res, out, cfg.frames)
@@ -102,9 +113,9 @@ def capture_realsense(out: Path = typer.Argument(..., help="new session folder")
 @user_errors
 def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording"),
                 out: Path = typer.Argument(..., help="new session folder"),
-                fps: float = typer.Option(4.0, help="frames kept per second of recording (0 = all)"),
-                warmup: int = typer.Option(0, help="framesets dropped first"),
-                max_frames: int = typer.Option(0, help="stop after this many frames (0 = whole recording)"),
+                fps: Optional[float] = typer.Option(None, help="frames kept per second of recording, 0 = all [4]"),
+                warmup: Optional[int] = typer.Option(None, help="framesets dropped first [0]"),
+                max_frames: Optional[int] = typer.Option(None, help="stop after this many frames, 0 = all [0]"),
                 overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                 config: Optional[Path] = typer.Option(None, help="JSON file of BagSettings")):
     """Make a session from a RealSense .bag recording (any device, L515 included)."""
@@ -112,9 +123,9 @@ def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording")
     from core.config import load_config
 
     cfg = load_config(BagSettings, config, fps=fps, warmup=warmup, max_frames=max_frames)
-    bar, tick = _frame_bar(cfg.max_frames or None)
+    bar = _FrameBar(cfg.max_frames or None)
     try:
-        res = run(bag, out, cfg, overwrite=overwrite, on_frame=tick)
+        res = run(bag, out, cfg, overwrite=overwrite, on_frame=bar)
     finally:
         bar.close()
     _capture_outcome(res, out)

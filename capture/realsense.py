@@ -99,8 +99,8 @@ def l515_on_usb(sysfs_root="/sys/bus/usb/devices") -> bool:
 
 
 def no_device_message(sdk: str, l515_attached: bool) -> str:
-    fix = ("an L515 needs librealsense 2.50.0 or 2.51.1 (and a Python that has pyrealsense2 wheels for it, "
-           "3.10 or older); or record a .bag with that SDK's RealSense Viewer and run `capture bag BAG OUT`. "
+    fix = ("an L515 needs librealsense 2.50.0 or 2.51.1 (with a Python older than 3.11, which those pyrealsense2 "
+           "wheels are built for); or record a .bag with that SDK's RealSense Viewer and run `capture bag BAG OUT`. "
            "D400-family cameras work with this SDK.")
     if l515_attached:
         return (f"an Intel RealSense L515 is plugged in but pyrealsense2 {sdk} cannot open it "

@@ -161,12 +161,15 @@ def test_bag_round_trip_small(tmp_path):
         assert np.array_equal(s.read_color(i), frames[f["device_frame"] - 1][0])
         assert np.array_equal(s.read_depth_raw(i), frames[f["device_frame"] - 1][1])
     assert [f["device_frame"] for f in s.frames] == list(range(1, 25))
-    # at 10 FPS of a 30 FPS recording: every third frame by device time
-    r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "all"), "--fps", "10", "--overwrite"])
+    # at 10 FPS of a 30 FPS recording (from a settings file): every third frame by device time
+    (tmp_path / "cfg.json").write_text('{"fps": 10}')
+    r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "all"), "--config", str(tmp_path / "cfg.json"),
+                                "--overwrite"])
     assert r.exit_code == 0, r.output
     s = Session.load(tmp_path / "all")
     assert [f["device_frame"] for f in s.frames] == list(range(1, 25, 3))
     assert sorted(p.name for p in (tmp_path / "all" / "color").iterdir()) == [f"{i:06d}.png" for i in range(8)]
+    assert s.data["capture"]["settings"]["fps"] == 10  # the resolved settings are saved
 
 
 def test_bag_rgb8_colour_is_stored_bgr(tmp_path):
