@@ -157,17 +157,6 @@ def import_tum(src: Path = typer.Argument(..., help="TUM RGB-D folder (rgb.txt, 
     typer.echo(f"imported {len(s)} frames into {out} ({report})")
 
 
-
-# ==== recon ================================================================================
-@app.command("recon")
-@user_errors
-def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings")):
-    """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply."""
-    from tqdm import tqdm
-
-    from recon import run
-    from recon.config import ReconConfig
 @capture_app.command("synth")
 @user_errors
 def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
@@ -198,6 +187,17 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
 
 
 
+# ==== recon ================================================================================
+@app.command("recon")
+@user_errors
+def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings")):
+    """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply."""
+    from tqdm import tqdm
+
+    from recon import run
+    from recon.config import ReconConfig
+
     cfg = _load_config(ReconConfig, config)
     bars = {}
 
@@ -217,6 +217,103 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
 
 
 # ==== gt ===================================================================================
+def _gt_bar(desc: str):
+    from tqdm import tqdm
+
+    return lambda it: tqdm(it, desc=desc, unit="frame", leave=False)
+
+
+@gt_app.command("object")
+@user_errors
+def gt_object(session: Path = typer.Argument(..., help="session folder with recon/"),
+              reference: Path = typer.Option(..., "--reference", help="reference mesh of the object (its own frame, z up)"),
+              picks: Optional[Path] = typer.Option(None, "--picks", help="picks JSON (>= 3 pairs, docs/gt.md)"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig")):
+    """Register the reference mesh in the reconstruction -> gt/object.json (T_wo)."""
+    from gt_tools import run_object
+    from gt_tools.config import ObjectConfig
+
+    out = run_object(session, reference, picks, _load_config(ObjectConfig, config), progress=_gt_bar("depth"))
+    typer.echo(f"gt/object.json: {out['method']}, fitness {out['fitness']:.3f}, inlier RMSE "
+               f"{out['inlier_rmse_m'] * 1000:.2f} mm, {out['time_s']:.1f} s")
+    if out["suspect"]:
+        for r in out["reasons"]:
+            typer.secho(f"warning: registration looks wrong: {r}", fg=typer.colors.YELLOW, err=True)
+        typer.secho(f"hint: {out['hint']}", fg=typer.colors.YELLOW, err=True)
+
+
+@gt_app.command("part")
+@user_errors
+def gt_part(session: Path = typer.Argument(..., help="session folder"),
+            name: str = typer.Option(..., "--name", help="part name (file name of gt/parts/NAME.json)"),
+            cls: str = typer.Option(..., "--class", help="GAPart class, e.g. slider_drawer"),
+            gapartnet_annotation: Optional[Path] = typer.Option(None, "--gapartnet-annotation",
+                                                                help="link_annotation_gapartnet.json"),
+            link: Optional[str] = typer.Option(None, "--link", help="link_name in the annotation"),
+            mesh: Optional[Path] = typer.Option(None, "--mesh", help="pre-scanned part mesh"),
+            picks: Optional[Path] = typer.Option(None, "--picks", help="part picks JSON for --mesh"),
+            extract: Optional[Path] = typer.Option(None, "--extract", help="extract JSON (docs/gt.md)"),
+            hints: Optional[Path] = typer.Option(None, "--hints", help='hints JSON: {"outward": .., "hinge": ..}'),
+            config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of PartConfig")):
+    """Define a part's canonical box in the object frame -> gt/parts/NAME.json."""
+    from gt_tools import run_part
+    from gt_tools.config import PartConfig
+
+    if picks is not None and mesh is None:
+        from core.errors import ToolkitError
+
+        raise ToolkitError("--picks goes with --mesh (object picks go to `gt object --picks`)")
+    out = run_part(session, name, cls, gapartnet_annotation, link, mesh, picks, extract, hints,
+                   _load_config(PartConfig, config))
+    size_mm = ", ".join(f"{v * 1000:.1f}" for v in out["size_m"])
+    typer.echo(f"gt/parts/{name}.json: {out['class']} by {out['method']}, box {size_mm} mm")
+    for r in out.get("reasons", []):
+        typer.secho(f"warning: {r}", fg=typer.colors.YELLOW, err=True)
+
+
+@gt_app.command("labels")
+@user_errors
+def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/object.json and gt/parts/"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig")):
+    """Per-frame labels of every part -> gt/labels/, gt/masks/, gt/bop/ (with the depth-residual check)."""
+    from gt_tools import run_labels
+    from gt_tools.config import LabelConfig
+
+    out = run_labels(session, _load_config(LabelConfig, config), progress=_gt_bar("labels"))
+    for name, s in out["parts"].items():
+        res = s["median_depth_residual_mm"]
+        typer.echo(f"{name}: visible in {s['visible_frames']}/{s['frames']} frames, median depth residual "
+                   f"{'n/a' if res is None else f'{res:.2f} mm'}, {len(s['flagged_frames'])} flagged")
+        if s["flagged_frames"]:
+            typer.secho(f"warning: {name}: frames {s['flagged_frames'][:10]} disagree with the measured depth; "
+                        "check gt/object.json (use --picks) and the part box", fg=typer.colors.YELLOW, err=True)
+    typer.echo(f"{out['frames']} frames in {out['time_s']:.1f} s; BOP export in {session / 'gt' / 'bop'}")
+
+
+@gt_app.command("pick")
+@user_errors
+def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/mesh.ply"),
+            reference: Path = typer.Option(..., "--reference", help="reference mesh of the object"),
+            out: Path = typer.Option(..., "--out", help="JSON file to write"),
+            mode: str = typer.Option("picks", "--mode", help="picks: reference <-> recon mesh pairs; extract: points on the reference")):
+    """Pick points in Open3D's editing viewer (shift+click, Q to finish) -> a picks or extract JSON."""
+    from core.errors import ToolkitError
+    from core.io import write_json_atomic
+    from gt_tools import pick
+
+    if mode not in ("picks", "extract"):
+        raise ToolkitError(f"--mode must be picks or extract, got {mode!r}")
+    if not pick.has_display():
+        raise ToolkitError(f"no display (DISPLAY is not set): cannot open the picking viewer; {pick.FORMATS_HELP}")
+    ref_pts = pick.pick_points(reference, "reference mesh: shift+click points, Q when done")
+    if mode == "extract":
+        doc = {"points": ref_pts.tolist(), "margin_m": 0.005}
+    else:
+        scene_pts = pick.pick_points(session / "recon" / "mesh.ply", "reconstruction: the same points, same order")
+        doc = pick.picks_from_points(ref_pts, scene_pts)
+    write_json_atomic(out, doc)
+    typer.echo(f"{out}: {len(ref_pts)} points")
+
 
 
 # ==== model ================================================================================

@@ -22,6 +22,7 @@ class ObjectConfig:
     plane_dist_m: float = 0.008
     plane_iterations: int = 1000
     plane_max_tilt_deg: float = 35.0  # table normal within this of the cameras' mean "up" (-y)
+    plane_min_fraction: float = 0.2  # candidate planes need this fraction of the largest one's inliers
     min_height_m: float = 0.01
     max_height_m: float = 0.35
     cluster_eps_m: float = 0.025

@@ -39,13 +39,21 @@ class Renderer:
         """(depth_m (H, W) float64, 0 = no hit; face id (H, W) int64, -1 = no hit)."""
         import open3d as o3d
 
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(camera.K), o3d.core.Tensor(inv_T(T_wc)), camera.width_px, camera.height_px)
-        ans = self._scene.cast_rays(rays)
-        t = ans["t_hit"].numpy().astype(np.float64)  # already z-depth for pinhole rays (PLATFORM_NOTES)
+        ans = self._scene.cast_rays(o3d.core.Tensor(camera_rays(camera, T_wc)))
+        t = ans["t_hit"].numpy().astype(np.float64)  # z-depth: the rays have unit camera z
         hit = np.isfinite(t)
         prim = ans["primitive_ids"].numpy().astype(np.int64)
         return np.where(hit, t, 0.0), np.where(hit, prim, -1)
+
+
+def camera_rays(camera: PinholeCamera, T_wc: np.ndarray) -> np.ndarray:
+    """(H, W, 6) float32 rays [origin_w, direction_w] through the pixel centres at integer (u, v)
+    (our convention; Open3D's create_rays_pinhole puts them at u + 0.5), unit z in the camera."""
+    uu, vv = np.meshgrid(np.arange(camera.width_px, dtype=np.float64), np.arange(camera.height_px, dtype=np.float64))
+    d_c = np.stack([(uu - camera.cx_px) / camera.fx_px, (vv - camera.cy_px) / camera.fy_px, np.ones_like(uu)], -1)
+    d_w = d_c @ np.asarray(T_wc)[:3, :3].T
+    o_w = np.broadcast_to(np.asarray(T_wc)[:3, 3], d_w.shape)
+    return np.ascontiguousarray(np.concatenate([o_w, d_w], -1), dtype=np.float32)
 
 
 @dataclass

@@ -53,27 +53,45 @@ def accumulate_depth(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConf
 
 def fit_table_plane(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,
                     cfg: ObjectConfig) -> np.ndarray:
-    """RANSAC the table: the largest plane whose normal is within ``plane_max_tilt_deg`` of the
-    cameras' mean up direction. Returns [n, d] with n . p + d = 0 and the cameras on the + side."""
+    """RANSAC the table. Candidates: the largest planes whose normal is within ``plane_max_tilt_deg``
+    of the cameras' mean up direction (the floor and the object's top are candidates too); the table
+    is the one with the most points 0.01-0.35 m above it (the object stands on it).
+    Returns [n, d] with n . p + d = 0 and the cameras on the + side."""
     import open3d as o3d
 
     o3d.utility.random.seed(cfg.seed)
     rest = voxel_down(pts_w, cfg.plane_voxel_m)
+    all_pts = rest
+    cam_up_w = np.asarray(cam_up_w, np.float64) / np.linalg.norm(cam_up_w)
     cos_tilt = np.cos(np.radians(cfg.plane_max_tilt_deg))
-    for _ in range(4):  # a large wall of the object may win first; try the next plane
-        if len(rest) < 50:
+    cands = []  # (inliers, plane)
+    for _ in range(6):  # walls of the object, the floor, the table: look at several planes
+        if len(rest) < 100:
             break
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
         plane, inliers = pc.segment_plane(cfg.plane_dist_m, 3, cfg.plane_iterations)
+        if len(inliers) < 100:
+            break
         plane = np.asarray(plane, np.float64)
         plane /= np.linalg.norm(plane[:3])
         if np.mean(cam_centres_w @ plane[:3] + plane[3]) < 0:
             plane = -plane
         if plane[:3] @ cam_up_w >= cos_tilt:
-            return plane
+            cands.append((len(inliers), plane))
         rest = np.delete(rest, inliers, axis=0)
-    raise ToolkitError("no table plane found under the object (a large horizontal plane below the "
-                       "cameras); check the trajectory, or raise plane_max_tilt_deg in the config")
+    best, best_score = None, -1
+    # small planes are slivers of a larger one (or clutter): only planes of a real size compete
+    for n_in, plane in cands:
+        if n_in < cfg.plane_min_fraction * max(c[0] for c in cands):
+            continue
+        h = all_pts @ plane[:3] + plane[3]
+        score = int(np.count_nonzero((h >= cfg.min_height_m) & (h <= cfg.max_height_m)))
+        if score > best_score:
+            best, best_score = plane, score
+    if best is None:
+        raise ToolkitError("no table plane found under the object (a large horizontal plane below the "
+                           "cameras); check the trajectory, or raise plane_max_tilt_deg in the config")
+    return best
 
 
 def largest_cluster(pts: np.ndarray, eps_m: float, min_points: int) -> np.ndarray:
