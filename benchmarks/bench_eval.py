@@ -1,0 +1,205 @@
+"""Evaluation benchmark: the scorer's check, the model on pipeline labels vs true poses, demo time.
+
+    .venv/bin/python benchmarks/bench_eval.py            # 5 scenes x seeds 0,1 x 120 frames, + demo
+    .venv/bin/python benchmarks/bench_eval.py --quick    # 5 scenes x seed 0 x 60 frames, + demo
+
+Sessions are kept under runs/bench_eval/ (gitignored); a re-run skips the stages that are current
+(`--fresh` deletes them first). The demo is always timed from scratch in its own folder.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
+
+from core.errors import ToolkitError  # noqa: E402
+from core.pose_errors import THRESHOLD_KEYS  # noqa: E402
+from core.se3 import make_T, rot_axis_angle  # noqa: E402
+
+SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
+NOISE = ((0.0, 0.0), (2.0, 0.01), (5.0, 0.03), (10.0, 0.05))  # (deg, m) applied exactly to every label
+
+
+def scorer_check(labels: dict, rng) -> list[dict]:
+    """Score the labels themselves, then the labels turned by exactly ``deg`` about an axis
+    perpendicular to the part's z axis (so the error is ``deg`` for every symmetry type) and moved
+    by exactly ``m`` in a random direction."""
+    from eval.scoring import score_frames, summarize_scores, visible_frames
+
+    out = []
+    for deg, m in NOISE:
+        preds = {}
+        for name, lab in labels.items():
+            per = {}
+            for f in visible_frames(lab):
+                phi = rng.uniform(0, 2 * np.pi)
+                d = rng.normal(size=3)
+                T = np.asarray(f["T_cp"], float) @ make_T(rot_axis_angle([np.cos(phi), np.sin(phi), 0.0], np.radians(deg))) \
+                    if deg else np.asarray(f["T_cp"], float).copy()
+                T[:3, 3] += m * d / np.linalg.norm(d)
+                per[int(f["index"])] = T
+            preds[name] = per
+        rows, missing = score_frames(labels, preds)
+        s = summarize_scores(rows, missing)
+        r = np.array([x["rot_err_deg"] for x in rows])
+        t = np.array([x["trans_err_m"] for x in rows])
+        out.append({"deg": deg, "m": m, "n": len(rows), "rot_err_min_deg": float(r.min()), "rot_err_max_deg": float(r.max()),
+                    "trans_err_min_m": float(t.min()), "trans_err_max_m": float(t.max()),
+                    **{k: s["overall"][k] for k in THRESHOLD_KEYS}})
+    return out
+
+
+def pooled(results: list[dict], key: str) -> dict:
+    """Per-class summary of the frames of every session pooled (scores vs labels or vs truth)."""
+    from eval.scoring import summarize_scores
+
+    rows, missing = [], []
+    for r in results:
+        src = r["scores"] if key == "labels" else r["scores_vs_truth"]
+        if src is None:
+            continue
+        rows += [{**x, "part": f"{r['tag']}/{x['part']}"} for x in src["frames"]]
+        miss = src["missing"] if "missing" in src else []
+        missing += [{**x, "part": f"{r['tag']}/{x['part']}"} for x in miss]
+    return summarize_scores(rows, missing)
+
+
+def one_session(work: Path, scene: str, seed: int, frames: int) -> dict:
+    from eval.demo import run_demo
+    from eval.scoring import score_frames
+    from eval.truth import truth_labels
+
+    tag = f"{scene}-s{seed}-f{frames}"
+    t0 = time.perf_counter()
+    try:
+        res = run_demo(work / tag, scene=scene, frames=frames, seed=seed)
+    except ToolkitError as e:
+        return {"tag": tag, "scene": scene, "seed": seed, "error": str(e), "time_s": time.perf_counter() - t0}
+    vt = res["scores_vs_truth"]
+    if vt is not None:  # the same misses (skipped frames) as against the labels
+        import eval as evaluation
+        from core.session import Session
+
+        s = Session.load(work / tag)
+        tl = truth_labels(s, evaluation.load_labels(s))
+        preds = evaluation.read_predictions(work / tag / "eval" / "predictions.json")[1]
+        vt["missing"] = score_frames(tl, preds)[1]
+    return {"tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
+            "stages": [{k: v for k, v in st.items() if k != "result"} for st in res["stages"]],
+            "label_errors": {k: v for k, v in (res["label_errors"] or {}).items() if k != "frames"},
+            "scores": {"frames": res["scores"]["frames"], "missing": res["scores"]["missing"],
+                       "summary": res["scores"]["summary"]},
+            "scores_vs_truth": vt}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="seed 0 only, 60 frames")
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--seeds", default=None, help="comma-separated (default 0,1; --quick 0)")
+    ap.add_argument("--frames", type=int, default=None, help="frames per scan (default 120; --quick 60)")
+    ap.add_argument("--work", type=Path, default=REPO / "runs" / "bench_eval")
+    ap.add_argument("--fresh", action="store_true", help="delete the kept sessions first")
+    ap.add_argument("--no-demo", action="store_true", help="skip timing the demo")
+    a = ap.parse_args()
+    seeds = [int(s) for s in (a.seeds or ("0" if a.quick else "0,1")).split(",")]
+    frames = a.frames or (60 if a.quick else 120)
+    if a.fresh and a.work.exists():
+        shutil.rmtree(a.work)
+    t_all = time.perf_counter()
+
+    results = []
+    for scene in a.scenes.split(","):
+        for seed in seeds:
+            print(f"[bench_eval] {scene} seed {seed} ({frames} frames)", flush=True)
+            try:
+                results.append(one_session(a.work, scene, seed, frames))
+            except Exception:  # a crash in one session is reported, not hidden, and the rest still run
+                results.append({"tag": f"{scene}-s{seed}", "scene": scene, "seed": seed, "error": traceback.format_exc(limit=3)})
+    ok = [r for r in results if "error" not in r]
+
+    check = []
+    if ok:
+        import eval as evaluation
+        from core.session import Session
+
+        check = scorer_check(evaluation.load_labels(Session.load(a.work / ok[0]["tag"])), np.random.default_rng(0))
+
+    demo = None
+    if not a.no_demo:
+        from eval.demo import run_demo
+
+        d = a.work / "demo_timing"
+        if d.exists():
+            shutil.rmtree(d)
+        t0 = time.perf_counter()
+        try:
+            r = run_demo(d)
+            demo = {"total_s": time.perf_counter() - t0, "stages": [{k: v for k, v in s.items() if k != "result"} for s in r["stages"]]}
+        except ToolkitError as e:
+            demo = {"error": str(e), "total_s": time.perf_counter() - t0}
+
+    md = [f"Bundled SAFAG checkpoint; synthetic scans ({frames} frames, seeds {seeds}) of every scene type, each "
+          "through the whole pipeline (recon, gt object from the reference mesh, gt parts from the scan's GAPartNet "
+          "annotation, gt labels, eval). The same predictions are scored against the pipeline's labels and against "
+          "the true poses of the same frames: the difference is what the labelling pipeline costs the evaluation.", ""]
+    lab, tru = pooled(ok, "labels"), pooled(ok, "truth")
+    md += ["| class | part-frames | Re vs labels (deg) | Re vs truth (deg) | Te vs labels (cm) | Te vs truth (cm) | "
+           "10deg10cm vs labels | 10deg10cm vs truth | 5deg5cm vs labels | 5deg5cm vs truth |", "|---" * 10 + "|"]
+    for cls, s in lab["per_class"].items():
+        t = tru["per_class"].get(cls, {})
+        if not s.get("n"):
+            continue
+        md.append(f"| {cls} | {s['n']} | {s['rot_err_deg']:.2f} | {t.get('rot_err_deg', float('nan')):.2f} | "
+                  f"{s['trans_err_cm']:.2f} | {t.get('trans_err_cm', float('nan')):.2f} | {100 * s['acc_10deg10cm']:.1f}% | "
+                  f"{100 * t.get('acc_10deg10cm', float('nan')):.1f}% | {100 * s['acc_5deg5cm']:.1f}% | {100 * t.get('acc_5deg5cm', float('nan')):.1f}% |")
+    for name, s, t in (("mean over classes", lab["mean_over_classes"], tru["mean_over_classes"]),):
+        if s.get("n_classes"):
+            md.append(f"| **{name}** | | {s['rot_err_deg']:.2f} | {t['rot_err_deg']:.2f} | {s['trans_err_cm']:.2f} | "
+                      f"{t['trans_err_cm']:.2f} | {100 * s['acc_10deg10cm']:.1f}% | {100 * t['acc_10deg10cm']:.1f}% | "
+                      f"{100 * s['acc_5deg5cm']:.1f}% | {100 * t['acc_5deg5cm']:.1f}% |")
+    md += ["", "Labels against the truth, per session (median rotation / translation error over visible frames):", "",
+           "| session | parts | label rot median (deg) | label trans median (mm) | flagged | time (s) |", "|---|---|---|---|---|---|"]
+    for r in results:
+        if "error" in r:
+            md.append(f"| {r['tag']} | failed: {r['error'].splitlines()[-1][:160]} | | | | {r.get('time_s', 0):.0f} |")
+            continue
+        o = r["label_errors"].get("overall", {})
+        md.append(f"| {r['tag']} | {len(r['label_errors'].get('per_part', {}))} | {o.get('rot_err_median_deg', float('nan')):.2f} | "
+                  f"{10 * o.get('trans_err_median_cm', float('nan')):.1f} | {r['scores']['summary']['overall'].get('n_flagged', 0)} | {r['time_s']:.0f} |")
+    if check:
+        md += ["", f"Scorer check on the labels of {ok[0]['tag']}: the labels scored as predictions, then turned by exactly "
+               "the angle (about an axis perpendicular to the part's z, so every symmetry type sees the full angle) and "
+               "moved by exactly the distance:", "",
+               "| applied | part-frames | rot err min..max (deg) | trans err min..max (mm) | 5deg2cm | 5deg5cm | 10deg5cm | 10deg10cm |",
+               "|---|---|---|---|---|---|---|---|"]
+        for c in check:
+            md.append(f"| {c['deg']:g} deg, {100 * c['m']:g} cm | {c['n']} | {c['rot_err_min_deg']:.4f}..{c['rot_err_max_deg']:.4f} | "
+                      f"{1000 * c['trans_err_min_m']:.4f}..{1000 * c['trans_err_max_m']:.4f} | "
+                      + " | ".join(f"{100 * c[k]:.0f}%" for k in THRESHOLD_KEYS) + " |")
+    if demo:
+        md += ["", "`python cli.py demo` from scratch (drawer_cabinet, 120 frames):", ""]
+        if "error" in demo:
+            md.append(f"failed after {demo['total_s']:.0f} s: {demo['error']}")
+        else:
+            md += ["| stage | time (s) |", "|---|---|"] + [f"| {s['name']} | {s['time_s']:.1f} |" for s in demo["stages"]]
+            md.append(f"| **total** | **{demo['total_s']:.1f}** |")
+    md += ["", f"Benchmark run time {time.perf_counter() - t_all:.0f} s, peak memory {peak_rss_mb():.0f} MB."]
+    data = {"frames": frames, "seeds": seeds, "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth")}
+                                                          for r in results],
+            "pooled_vs_labels": {k: v for k, v in lab.items() if k != "per_part"},
+            "pooled_vs_truth": {k: v for k, v in tru.items() if k != "per_part"}, "scorer_check": check, "demo": demo}
+    print(write_result("eval", "Evaluation: bundled model on pipeline labels vs true poses; scorer check; demo time",
+                       "\n".join(md), data))
+
+
+if __name__ == "__main__":
+    main()
