@@ -54,8 +54,8 @@ class SynthConfig:
     jitter_target_m: float = 0.01  # wander of the aim point (std)
     min_range_m: float = 0.25  # L515 minimum range: nearer readings are missing
     max_range_m: float = 9.0  # L515 maximum range
-    noise_sigma0_m: float = 0.0005  # depth noise std at zero range ...
-    noise_sigma_per_m2: float = 0.0015  # ... growing with range squared (1 m: 2 mm)
+    noise_sigma0_m: float = 0.0005  # depth noise std at zero range, growing linearly with range ...
+    noise_sigma_per_m: float = 0.0015  # ... by this per metre (1 m: 2 mm, 9 m: 14 mm, like the L515 spec)
     noise_incidence_gain: float = 0.5  # std x (1 + gain (1/cos(incidence) - 1)), capped at x4
     grazing_start_deg: float = 70.0  # incidence where readings start to go missing ...
     grazing_full_deg: float = 82.0  # ... and beyond which they are all missing
@@ -232,11 +232,19 @@ def depth_edges(depth_m: np.ndarray, jump_m: float, width_px: int) -> np.ndarray
     return step
 
 
+def noise_sigma_m(z_m: np.ndarray, incidence_cos: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+    """Depth noise std (metres) at range ``z_m`` and incidence cosine: (sigma0 + k z) times
+    (1 + gain (1/cos - 1)), the incidence factor capped at 4."""
+    c = np.clip(incidence_cos, 1e-3, 1.0)
+    gain = np.minimum(1 + cfg.noise_incidence_gain * (1 / c - 1), 4.0)
+    return (cfg.noise_sigma0_m + cfg.noise_sigma_per_m * z_m) * gain
+
+
 def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.ndarray, rng,
                cfg: SynthConfig) -> np.ndarray:
     """L515-like measured depth from clean depth (H, W) float32 metres, 0 = no hit.
 
-    Gaussian range noise with std (sigma0 + k z^2), larger at oblique incidence; readings missing
+    Gaussian range noise with std (sigma0 + k z), larger at oblique incidence; readings missing
     at grazing incidence (ramping from grazing_start_deg to grazing_full_deg), at depth edges
     (some of the rest read between fore- and background: flying pixels), at random, and outside the
     sensor's range. Quantisation to depth units happens on writing (``to_raw``)."""
@@ -245,8 +253,7 @@ def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.nda
     z = depth_m.astype(np.float64)
     valid = (z >= cfg.min_range_m) & (z <= cfg.max_range_m)
     c = np.clip(incidence_cos, 1e-3, 1.0)
-    gain = np.minimum(1 + cfg.noise_incidence_gain * (1 / c - 1), 4.0)
-    sigma = (cfg.noise_sigma0_m + cfg.noise_sigma_per_m2 * z ** 2) * gain
+    sigma = noise_sigma_m(z, c, cfg)
     out = z + sigma * rng.standard_normal(z.shape)
     angle = np.degrees(np.arccos(c))
     p_graze = np.clip((angle - cfg.grazing_start_deg) / max(cfg.grazing_full_deg - cfg.grazing_start_deg, 1e-6), 0, 1)
