@@ -64,11 +64,16 @@ class SynthConfig:
     edge_drop_prob: float = 0.5  # chance an edge pixel has no reading
     edge_mixed_prob: float = 0.15  # chance an edge pixel reads between fore- and background
     speckle_drop_prob: float = 0.002  # random missing readings anywhere
+    dark_noise_gain: float = 0.5  # std x (1 + gain (1 - albedo)): dark surfaces return less light
+    dark_albedo: float = 0.08  # surfaces darker than this (screens, black keys) lose readings ...
+    dark_drop_prob: float = 0.6  # ... with a chance rising to this at albedo 0
     light_dir_w: tuple = (0.35, 0.25, 1.0)  # direction towards the (ceiling) light, world frame
     ambient: float = 0.35  # ambient light level
     diffuse: float = 0.7  # diffuse light level
     shadows: bool = True  # cast shadows from the light (one more ray cast per colour frame)
     color_noise_sigma: float = 2.0  # colour sensor noise, 8-bit levels
+    color_blur_px: float = 0.6  # optical blur (Gaussian sigma, full-resolution pixels)
+    exposure_jitter: float = 0.03  # frame-to-frame auto-exposure gain variation (std)
     table_size_m: tuple = (1.2, 0.8)  # table top extents (x, y), world frame
     table_thickness_m: float = 0.03
     floor_z_m: float = -0.74  # floor height (seen past the table edges)
@@ -241,24 +246,30 @@ def noise_sigma_m(z_m: np.ndarray, incidence_cos: np.ndarray, cfg: SynthConfig) 
 
 
 def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.ndarray, rng,
-               cfg: SynthConfig) -> np.ndarray:
+               cfg: SynthConfig, albedo: np.ndarray | None = None) -> np.ndarray:
     """L515-like measured depth from clean depth (H, W) float32 metres, 0 = no hit.
 
     Gaussian range noise with std (sigma0 + k z), larger at oblique incidence; readings missing
     at grazing incidence (ramping from grazing_start_deg to grazing_full_deg), at depth edges
     (some of the rest read between fore- and background: flying pixels), at random, and outside the
-    sensor's range. Quantisation to depth units happens on writing (``to_raw``)."""
+    sensor's range. With ``albedo`` (H, W) in [0, 1], dark surfaces are noisier and very dark ones
+    lose readings. Quantisation to depth units happens on writing (``to_raw``)."""
     import cv2
 
     z = depth_m.astype(np.float64)
     valid = (z >= cfg.min_range_m) & (z <= cfg.max_range_m)
     c = np.clip(incidence_cos, 1e-3, 1.0)
     sigma = noise_sigma_m(z, c, cfg)
+    if albedo is not None:
+        sigma = sigma * (1 + cfg.dark_noise_gain * (1 - np.clip(albedo, 0, 1)))
     out = z + sigma * rng.standard_normal(z.shape)
     angle = np.degrees(np.arccos(c))
     p_graze = np.clip((angle - cfg.grazing_start_deg) / max(cfg.grazing_full_deg - cfg.grazing_start_deg, 1e-6), 0, 1)
     u = rng.random((3,) + z.shape)
     drop = (u[0] < p_graze) | (u[2] < cfg.speckle_drop_prob)
+    if albedo is not None and cfg.dark_albedo > 0:
+        p_dark = cfg.dark_drop_prob * np.clip((cfg.dark_albedo - albedo) / cfg.dark_albedo, 0, 1)
+        drop |= u[2] > 1 - p_dark
     edge_drop = edge_mask & (u[1] < cfg.edge_drop_prob)
     mixed = edge_mask & ~edge_drop & (u[1] < cfg.edge_drop_prob + cfg.edge_mixed_prob)
     if mixed.any():  # flying pixels: somewhere between this depth and the farthest neighbour's
@@ -274,6 +285,16 @@ def to_raw(depth_m: np.ndarray, depth_scale_m: float) -> np.ndarray:
     raw = np.round(depth_m.astype(np.float64) / depth_scale_m)
     raw[(raw > 65535) | ~np.isfinite(raw)] = 0
     return raw.astype(np.uint16)
+
+
+def hit_albedo(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray) -> np.ndarray:
+    """(H, W) float32 luminance of the hit faces' colours (1 where nothing was hit)."""
+    offsets = np.cumsum([0] + [len(c) for c in world.face_rgb])
+    lum = np.concatenate(world.face_rgb) @ np.float32([0.2126, 0.7152, 0.0722])
+    out = np.ones(geometry_id.shape, np.float32)
+    hit = geometry_id >= 0
+    out[hit] = lum[offsets[geometry_id[hit]] + triangle_id[hit]]
+    return out
 
 
 def part_id_image(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray) -> np.ndarray:
@@ -317,7 +338,9 @@ def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray) -> 
         alb[fl] *= np.where(q.min(1) < 0.004, 0.5, 1.0).astype(np.float32)[:, None]
     rest = ~top  # faint surface mottling on everything but the textured table top
     q = p_w[rest]
-    mottle = 1.0 + 0.03 * np.sin(q @ world.wave[:, :3].T.astype(np.float32) + world.wave[:, 3].astype(np.float32)).sum(1)
+    mottle = np.ones(len(q), np.float32)
+    for w in world.wave.astype(np.float32):
+        mottle += 0.03 * np.sin(q[:, 0] * w[0] + q[:, 1] * w[1] + q[:, 2] * w[2] + w[3])
     alb[rest] *= mottle[:, None]
     return alb
 
@@ -331,10 +354,11 @@ def shade_color(world: World, camera: PinholeCamera, T_wk: np.ndarray, rng, cfg:
     r = rays[ok]
     p_w = r[:, :3] + hit["t"][ok][:, None] * r[:, 3:]
     n = hit["normal_w"][ok]
-    n *= np.where(np.sum(n * r[:, 3:], 1) > 0, -1.0, 1.0).astype(np.float32)[:, None]  # face the camera
+    back = n[:, 0] * r[:, 3] + n[:, 1] * r[:, 4] + n[:, 2] * r[:, 5] > 0
+    n[back] *= -1  # face the camera
     light = np.asarray(cfg.light_dir_w, np.float64)
     light = (light / np.linalg.norm(light)).astype(np.float32)
-    lam = np.clip(n @ light, 0, None)
+    lam = np.clip(n[:, 0] * light[0] + n[:, 1] * light[1] + n[:, 2] * light[2], 0, None)
     if cfg.shadows:
         sr = np.concatenate([p_w + 0.002 * n, np.broadcast_to(light, p_w.shape)], 1)
         lam *= ~np.isfinite(cast(world.raycaster, sr)["t"])
@@ -343,7 +367,13 @@ def shade_color(world: World, camera: PinholeCamera, T_wk: np.ndarray, rng, cfg:
     img = np.empty((H * W, 3), np.float32)
     img[:] = np.float32([0.75, 0.78, 0.82]) * np.repeat(np.linspace(0.9, 0.6, H, dtype=np.float32), W)[:, None]  # a far, dim wall
     img[ok] = lit
-    img = img.reshape(H, W, 3)[..., ::-1] * 255  # RGB -> BGR
+    gain = np.float32(255 * max(0.5, 1 + cfg.exposure_jitter * rng.standard_normal()))
+    img = np.ascontiguousarray(img.reshape(H, W, 3)[..., ::-1]) * gain  # RGB -> BGR
+    blur = cfg.color_blur_px * cfg.resolution_scale
+    if blur > 0.2:
+        import cv2
+
+        img = cv2.GaussianBlur(img, (0, 0), blur)
     img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cfg.color_noise_sigma)
     return np.clip(img, 0, 255).astype(np.uint8)
 
@@ -358,7 +388,8 @@ def render_view(world: World, T_wc: np.ndarray, rng, cfg: SynthConfig) -> dict:
     depth, gid, tid, normal = render_depth(world.raycaster, cam, T_wc)
     cos = incidence_cos(cam, T_wc, normal)
     width = max(1, int(round(cfg.edge_width_px * cfg.resolution_scale)))
-    noisy = l515_noise(depth, cos, depth_edges(depth, cfg.edge_jump_m, width), rng, cfg)
+    noisy = l515_noise(depth, cos, depth_edges(depth, cfg.edge_jump_m, width), rng, cfg,
+                       albedo=hit_albedo(world, gid, tid))
     T_wk = T_wc @ inv_T(np.asarray(cfg.T_kc))
     color = shade_color(world, cfg.color_cam, T_wk, rng, cfg)
     return {"depth_raw": to_raw(noisy, cfg.depth_scale_m), "depth_m": noisy, "depth_clean_m": depth,
