@@ -104,25 +104,30 @@ class SoftwareCamera:
             sensor.on_video_frame(f)
         self._frame_no += 1
 
-    def record_bag(self, path, frames, stamps_ms=None) -> None:
+    def record_bag(self, path, frames, stamps_ms=None, lead_in: int = 3) -> int:
         """Write ``frames`` [(color, depth_raw), ...] to a .bag at ``path`` through ``rs.recorder``.
-        As measured (PLATFORM_NOTES.md): the recorder exists before the sensors open, a throw-away
-        first frame goes first (playback drops the first frameset) and pushes are paced at 1/fps."""
+        Returns the device frame number of ``frames[0]`` (frame k plays back as number k + that).
+        As measured (PLATFORM_NOTES.md): the recorder exists before the sensors open, throw-away
+        frames go first and pushes are paced at 1/fps. Playback drops the first frameset (and once,
+        on a loaded machine, the second too), so ``lead_in`` copies of frames[0] come first."""
         rs = self.rs
         frames = list(frames)
+        period_ms = 1000.0 / self.fps
         if stamps_ms is None:
-            stamps_ms = [1000.0 * (i + 1) / self.fps for i in range(len(frames))]
+            stamps_ms = [period_ms * (i + lead_in) for i in range(len(frames))]
         recorder = rs.recorder(str(path), self.dev)
-        self._start(rs.frame_queue(4 * len(frames) + 8))
+        self._start(rs.frame_queue(4 * (len(frames) + lead_in) + 8))
         try:
-            self.push(*frames[0], stamps_ms[0] - 1000.0 / self.fps)  # the throw-away frame
-            for (color, depth), t in zip(frames, stamps_ms):
+            for k in range(lead_in):
+                self.push(*frames[0], stamps_ms[0] - (lead_in - k) * period_ms)
                 time.sleep(1.0 / self.fps)
+            for (color, depth), t in zip(frames, stamps_ms):
                 self.push(color, depth, t)
-            time.sleep(1.0 / self.fps)
+                time.sleep(1.0 / self.fps)
         finally:
             self._stop()
             del recorder  # the file is closed when the recorder goes
+        return lead_in
 
     def source(self, frames, stamps_ms, fail_after: int | None = None, interrupt_after: int | None = None):
         """A frame source (see rs_frames) that pushes ``frames`` one by one through a syncer, like a

@@ -147,28 +147,37 @@ def test_no_camera_is_a_clear_error(tmp_path):
 
 
 # ---- .bag round trip ------------------------------------------------------------------------------
+def check_played_back(s: Session, frames, first: int, every: bool = True):
+    """Pixels bit-exact; with ``every``, no recorded frame missing. Device frames before ``first`` are
+    the recorder's lead-in (copies of frames[0]), of which playback drops one or two."""
+    numbers = [f["device_frame"] for f in s.frames]
+    if every:
+        assert numbers[0] <= first and numbers == list(range(numbers[0], first + len(frames)))
+    for i, n in enumerate(numbers):
+        assert np.array_equal(s.read_color(i), frames[max(n - first, 0)][0])
+        assert np.array_equal(s.read_depth_raw(i), frames[max(n - first, 0)][1])
+
+
 def test_bag_round_trip_small(tmp_path):
     frames = random_frames(24)
     bag = tmp_path / "rec.bag"
-    SoftwareCamera(DEPTH, COLOR, 0.00025, T_KC, serial="1234").record_bag(bag, frames)
+    first = SoftwareCamera(DEPTH, COLOR, 0.00025, T_KC, serial="1234").record_bag(bag, frames)
     r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "all"), "--fps", "0"])
     assert r.exit_code == 0, r.output
     s = Session.load(tmp_path / "all")
-    assert len(s) == 24
     check_calibration(s)
     assert s.data["device"]["serial"] == "1234" and s.data["capture"]["stopped_by"] == "end of recording"
-    for i, f in enumerate(s.frames):  # frame numbers 1.. are ours (0 is the throw-away warm-up frame)
-        assert np.array_equal(s.read_color(i), frames[f["device_frame"] - 1][0])
-        assert np.array_equal(s.read_depth_raw(i), frames[f["device_frame"] - 1][1])
-    assert [f["device_frame"] for f in s.frames] == list(range(1, 25))
+    check_played_back(s, frames, first)
     # at 10 FPS of a 30 FPS recording (from a settings file): every third frame by device time
     (tmp_path / "cfg.json").write_text('{"fps": 10}')
     r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "all"), "--config", str(tmp_path / "cfg.json"),
                                 "--overwrite"])
     assert r.exit_code == 0, r.output
     s = Session.load(tmp_path / "all")
-    assert [f["device_frame"] for f in s.frames] == list(range(1, 25, 3))
-    assert sorted(p.name for p in (tmp_path / "all" / "color").iterdir()) == [f"{i:06d}.png" for i in range(8)]
+    numbers = [f["device_frame"] for f in s.frames]
+    assert np.all(np.diff(numbers) == 3) and numbers[0] <= first and numbers[-1] >= first + 24 - 3
+    check_played_back(s, frames, first, every=False)
+    assert sorted(p.name for p in (tmp_path / "all" / "color").iterdir()) == [f"{i:06d}.png" for i in range(len(s))]
     assert s.data["capture"]["settings"]["fps"] == 10  # the resolved settings are saved
 
 
@@ -176,29 +185,25 @@ def test_bag_rgb8_colour_is_stored_bgr(tmp_path):
     frames = random_frames(3)
     bag = tmp_path / "rgb.bag"
     cam = SoftwareCamera(DEPTH, COLOR, 0.001, T_KC, color_format="rgb8", name="Intel RealSense D415", product_line="D400")
-    cam.record_bag(bag, frames)  # the pixels pushed are R, G, B in that order
+    first = cam.record_bag(bag, frames)  # the pixels pushed are R, G, B in that order
     r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "s"), "--fps", "0"])
     assert r.exit_code == 0, r.output
     s = Session.load(tmp_path / "s")
     check_calibration(s, depth_scale_m=0.001)
-    for i, f in enumerate(s.frames):
-        assert np.array_equal(s.read_color(i), frames[f["device_frame"] - 1][0][..., ::-1])
+    check_played_back(s, [(c[..., ::-1], d) for c, d in frames], first)
 
 
 def test_bag_round_trip_l515_profile(tmp_path):
     d, c = PinholeCamera(1024, 768, 730.75, 732.0, 484.75, 397.5), PinholeCamera(1280, 720, 905.5, 906.25, 640.5, 361.0)
     frames = random_frames(2, d, c)
     bag = tmp_path / "l515.bag"
-    SoftwareCamera(d, c, 0.00025, T_KC).record_bag(bag, frames)
+    first = SoftwareCamera(d, c, 0.00025, T_KC).record_bag(bag, frames)
     r = runner.invoke(cli.app, ["capture", "bag", str(bag), str(tmp_path / "s"), "--fps", "0"])
     assert r.exit_code == 0, r.output
     s = Session.load(tmp_path / "s")
     check_calibration(s, d, c)
     assert s.data["device"]["name"] == "Intel RealSense L515"
-    assert len(s) == 2
-    for i, f in enumerate(s.frames):
-        assert np.array_equal(s.read_color(i), frames[f["device_frame"] - 1][0])
-        assert np.array_equal(s.read_depth_raw(i), frames[f["device_frame"] - 1][1])
+    check_played_back(s, frames, first)
 
 
 def colour_only_bag(path):
