@@ -278,6 +278,33 @@ def test_depth_agrees_with_the_true_geometry(capture):
         assert 0.0 < np.mean(d == 0)  # some readings are missing (edges, grazing, sky)
 
 
+def test_colour_is_seen_from_the_colour_camera(tmp_path):
+    """Object pixels of the depth image, moved into the colour camera with T_kc, land on the
+    object's colour; with T_kc taken as identity (a 1.4 cm error) many miss along one side."""
+    import cv2
+
+    s = run(tmp_path / "s", "drawer_cabinet", 2, seed=1, cfg=SMALL)
+    np.testing.assert_allclose(np.array(s.data["synthetic"]["config"]["T_kc"]), s.T_kc)
+    ref = trimesh.load(tmp_path / "s" / "reference" / "object.ply", process=False)
+    rgb = np.median(ref.visual.face_colors[:, :3].astype(float), axis=0)
+    assert rgb[1] > 1.2 * rgb[0] and rgb[1] > 1.2 * rgb[2], "this seed's cabinet is green (the table is brown)"
+    cam, camk = s.depth_camera, s.color_camera
+    misses = {"T_kc": 0, "identity": 0}
+    for i in range(len(s)):
+        ids = cv2.imread(str(tmp_path / "s" / "truth" / "part_ids" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        inner = cv2.erode((ids == ID_BODY).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # no edge pixels
+        d = np.where(inner, s.read_depth_m(i), 0)
+        p_c, _ = cam.back_project(d)
+        col = s.read_color(i).astype(float)
+        for name, T in (("T_kc", s.T_kc), ("identity", np.eye(4))):
+            uv, _ = camk.project(transform_points(T, p_c))
+            u = np.clip(np.round(uv).astype(int), 0, [camk.width_px - 1, camk.height_px - 1])
+            b, g, r = col[u[:, 1], u[:, 0]].T
+            misses[name] += int(np.sum(~((g > 1.1 * r) & (g > 1.1 * b))))
+    # right: (almost) none miss; wrong: a ~4 px band along the silhouette's top and bottom
+    assert misses["identity"] >= 15 and misses["T_kc"] <= 0.25 * misses["identity"], misses
+
+
 def test_capture_is_deterministic_per_seed(capture, tmp_path):
     out, s = capture
     again = run(tmp_path / "a", "storage_box", 4, seed=5, cfg=SMALL)  # (the orbit spans the frame count)

@@ -105,7 +105,7 @@ class World:
     raycaster: object  # o3d.t.geometry.RaycastingScene
     face_rgb: list  # per geometry (F_g, 3) float32 albedo in [0, 1]
     face_part: np.ndarray  # (F_object,) part index or -1 (body)
-    table_texture: np.ndarray  # (Ht, Wt, 3) float32 albedo of the table top
+    table_mips: list  # the table top's albedo: (Ht, Wt, 3) float32, then halved (mip levels)
     table_size_m: tuple
     T_wo: np.ndarray
     wave: np.ndarray = field(default_factory=lambda: np.zeros((3, 4)))  # surface mottling (dir, phase)
@@ -160,7 +160,18 @@ def make_world(scene, T_wo: np.ndarray, rng, cfg: SynthConfig) -> World:
            scene.object_mesh.visual.face_colors[:, :3].astype(np.float32) / 255]
     d = rng.normal(size=(3, 3))
     wave = np.c_[d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(20, 60, (3, 1)), rng.uniform(0, 6.3, 3)]
-    return World(raycaster, rgb, scene.face_part, table_texture(rng, cfg.table_size_m), cfg.table_size_m, T_wo, wave)
+    return World(raycaster, rgb, scene.face_part, mip_levels(table_texture(rng, cfg.table_size_m)), cfg.table_size_m,
+                 T_wo, wave)
+
+
+def mip_levels(tex: np.ndarray, n: int = 6) -> list:
+    """Texture pyramid (each level blurred and halved) so distant views average, not alias."""
+    import cv2
+
+    out = [tex]
+    for _ in range(n - 1):
+        out.append(cv2.pyrDown(out[-1]))
+    return out
 
 
 def place_object(rng, cfg: SynthConfig) -> np.ndarray:
@@ -321,17 +332,33 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (top * (1 - fy) + bot * fy).astype(np.float32)
 
 
-def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray) -> np.ndarray:
-    """(N, 3) float32 albedo of N hits (geometry ids, triangle ids, world points (N, 3)):
-    per-face colours, the table-top texture, a tiled floor, faint mottling elsewhere."""
+def _sample_table(world: World, q: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
+    """(N, 3) table-top albedo at world points q (N, 3) seen with pixel footprints (N,) metres:
+    trilinear between the two mip levels around the footprint (a pixel averages the texture)."""
+    sx, sy = world.table_size_m
+    mips = world.table_mips
+    texel = sx / mips[0].shape[1]
+    level = np.clip(np.log2(np.maximum(footprint_m / texel, 1.0)), 0, len(mips) - 1.001)
+    l0 = level.astype(np.int64)
+    w = (level - l0)[:, None].astype(np.float32)
+    out = np.zeros((len(q), 3), np.float32)
+    for L in np.unique(l0):
+        m = l0 == L
+        a = []
+        for tex in (mips[L], mips[L + 1]):
+            a.append(_bilinear(tex, (q[m, 0] + sx / 2) / sx * tex.shape[1] - 0.5, (q[m, 1] + sy / 2) / sy * tex.shape[0] - 0.5))
+        out[m] = a[0] * (1 - w[m]) + a[1] * w[m]
+    return out
+
+
+def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 albedo of N hits (geometry ids, triangle ids, world points (N, 3), pixel
+    footprints (N,) m): per-face colours, the table-top texture, a tiled floor, faint mottling."""
     offsets = np.cumsum([0] + [len(c) for c in world.face_rgb])
     alb = np.concatenate(world.face_rgb)[offsets[gid] + tid]
     top = (gid == TABLE) & (np.abs(p_w[:, 2]) < 1e-3)
     if top.any():
-        tex = world.table_texture
-        sx, sy = world.table_size_m
-        q = p_w[top]
-        alb[top] = _bilinear(tex, (q[:, 0] + sx / 2) / sx * tex.shape[1] - 0.5, (q[:, 1] + sy / 2) / sy * tex.shape[0] - 0.5)
+        alb[top] = _sample_table(world, p_w[top], footprint_m[top])
     fl = gid == FLOOR
     if fl.any():  # 30 cm tiles with dark grout
         q = np.mod(p_w[fl, :2], 0.3)
@@ -362,7 +389,10 @@ def shade_color(world: World, camera: PinholeCamera, T_wk: np.ndarray, rng, cfg:
     if cfg.shadows:
         sr = np.concatenate([p_w + 0.002 * n, np.broadcast_to(light, p_w.shape)], 1)
         lam *= ~np.isfinite(cast(world.raycaster, sr)["t"])
-    lit = _albedo(world, hit["geometry_id"][ok], hit["triangle_id"][ok], p_w) * (cfg.ambient + cfg.diffuse * lam)[:, None]
+    d_len = np.sqrt(r[:, 3] ** 2 + r[:, 4] ** 2 + r[:, 5] ** 2)
+    cos = np.abs(n[:, 0] * r[:, 3] + n[:, 1] * r[:, 4] + n[:, 2] * r[:, 5]) / d_len
+    footprint = hit["t"][ok] / camera.fx_px / np.sqrt(np.maximum(cos, 0.05))  # pixel size on the surface
+    lit = _albedo(world, hit["geometry_id"][ok], hit["triangle_id"][ok], p_w, footprint) * (cfg.ambient + cfg.diffuse * lam)[:, None]
     H, W = camera.height_px, camera.width_px
     img = np.empty((H * W, 3), np.float32)
     img[:] = np.float32([0.75, 0.78, 0.82]) * np.repeat(np.linspace(0.9, 0.6, H, dtype=np.float32), W)[:, None]  # a far, dim wall
