@@ -354,6 +354,13 @@ def test_cli_capture_synth_and_bad_input(tmp_path):
     bad.write_text(json.dumps({"resolution": 0.5}))
     r = runner.invoke(app, ["capture", "synth", str(tmp_path / "u"), "--config", str(bad)])
     assert r.exit_code == 1 and "resolution_scale" in r.output
+    bad.write_text(json.dumps({"resolution_scale": 0, "elevation_range_deg": [20, 50]}))
+    r = runner.invoke(app, ["capture", "synth", str(tmp_path / "u"), "--config", str(bad)])
+    assert r.exit_code == 1 and "resolution_scale = 0" in r.output and not (tmp_path / "u").exists()
+    r = runner.invoke(app, ["capture", "synth", str(tmp_path / "u"), "--frames", "0"])
+    assert r.exit_code == 1 and "frames" in r.output
+    r = runner.invoke(app, ["capture", "synth", str(cfg), "--config", str(cfg)])  # OUT is a file
+    assert r.exit_code == 1 and "not a folder" in r.output
 
 
 def test_object_placement_on_the_table():

@@ -81,6 +81,12 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
         raise ToolkitError(f"frames must be at least 1, got {n}")
     if scene not in SCENE_NAMES:
         raise ToolkitError(f"unknown synthetic scene {scene!r}; choose one of: {', '.join(SCENE_NAMES)}")
+    bad = cfg.problem()
+    if bad:
+        raise ToolkitError(f"synthetic camera settings: {bad}")
+    root = Path(out_dir)
+    if root.exists() and not root.is_dir():
+        raise ToolkitError(f"{root}: exists and is not a folder; choose a new output folder")
     rng = np.random.default_rng(seed)
     # independent streams: the object and trajectory do not change with the rendering settings
     rng_scene, rng_place, rng_traj, rng_render = (np.random.default_rng(s) for s in rng.integers(1 << 63, size=4))
@@ -95,7 +101,6 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
     data = new_session_data(cfg.depth_cam, cfg.depth_scale_m, cfg.color_cam, np.asarray(cfg.T_kc), DEVICE)
     data["synthetic"] = {"scene": scene, "seed": int(seed), "frames": n, "host": sc.host, "config": cfg.to_dict(),
                          "part_ids": "truth/part_ids/NNNNNN.png: 0 none/floor, 1 table, 2 body, 10+k part k"}
-    root = Path(out_dir)
     writer = open_writer(root, data, overwrite)
     truth = root / "truth" / "part_ids"
     if truth.is_dir():

@@ -84,6 +84,28 @@ class SynthConfig:
         object.__setattr__(self, "color_camera", _camera(self.color_camera))
         object.__setattr__(self, "T_kc", tuple(tuple(float(x) for x in r) for r in self.T_kc))
 
+    def problem(self) -> str | None:
+        """Why these settings cannot be rendered, or None."""
+        if not 0.05 <= self.resolution_scale <= 2:
+            return f"resolution_scale = {self.resolution_scale} must be in [0.05, 2]"
+        if self.frames < 1:
+            return f"frames = {self.frames} must be at least 1"
+        for name in ("depth_camera", "color_camera"):
+            bad = getattr(self, name).problem()
+            if bad:
+                return f"{name}: {bad}"
+        if not 0 < self.depth_scale_m < 1:
+            return f"depth_scale_m = {self.depth_scale_m} must be metres per unit in (0, 1)"
+        r0, r1 = self.radius_range_m
+        if not 0.1 <= r0 <= r1 <= 3:
+            return f"radius_range_m = {self.radius_range_m} must be increasing, within 0.1-3 m"
+        e0, e1 = self.elevation_range_deg
+        if not 0 < e0 <= e1 < 90:
+            return f"elevation_range_deg = {self.elevation_range_deg} must be increasing, within 0-90 deg"
+        if not self.grazing_start_deg < self.grazing_full_deg <= 90:
+            return "grazing_start_deg must be below grazing_full_deg (<= 90)"
+        return None
+
     @property
     def depth_cam(self) -> PinholeCamera:
         """Depth camera at ``resolution_scale``."""
