@@ -343,15 +343,18 @@ def part_id_image(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray
 # ---- colour -----------------------------------------------------------------------------------
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Sample (H, W, C) ``img`` at N float pixel positions (x = column, y = row), edges clamped."""
-    h, w = img.shape[:2]
-    x = np.clip(x, 0, w - 1.001)
-    y = np.clip(y, 0, h - 1.001)
-    x0, y0 = x.astype(np.int64), y.astype(np.int64)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bot = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
-    return (top * (1 - fy) + bot * fy).astype(np.float32)
+    """Sample (H, W, C) float32 ``img`` at N float pixel positions (x = column, y = row), edges
+    clamped. (cv2.remap on the points laid out as rows of 1024: maps must be < 32767 long.)"""
+    import cv2
+
+    n = len(x)
+    rows = max(1, -(-n // 1024))
+    mx = np.zeros(rows * 1024, np.float32)
+    my = np.zeros(rows * 1024, np.float32)
+    mx[:n], my[:n] = x, y
+    out = cv2.remap(img, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * 1024, -1)[:n]
 
 
 def _sample_table(world: World, q: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
@@ -408,9 +411,10 @@ def shade_color(world: World, camera: PinholeCamera, T_wk: np.ndarray, rng, cfg:
     light = np.asarray(cfg.light_dir_w, np.float64)
     light = (light / np.linalg.norm(light)).astype(np.float32)
     lam = np.clip(n[:, 0] * light[0] + n[:, 1] * light[1] + n[:, 2] * light[2], 0, None)
-    if cfg.shadows:
-        sr = np.concatenate([p_w + 0.002 * n, np.broadcast_to(light, p_w.shape)], 1)
-        lam *= ~np.isfinite(cast(world.raycaster, sr)["t"])
+    if cfg.shadows:  # only surfaces facing the light can be in shadow
+        f = lam > 0
+        sr = np.concatenate([p_w[f] + 0.002 * n[f], np.broadcast_to(light, (int(f.sum()), 3))], 1)
+        lam[f] *= ~np.isfinite(cast(world.raycaster, sr)["t"])
     d_len = np.sqrt(r[:, 3] ** 2 + r[:, 4] ** 2 + r[:, 5] ** 2)
     cos = np.abs(n[:, 0] * r[:, 3] + n[:, 1] * r[:, 4] + n[:, 2] * r[:, 5]) / d_len
     footprint = hit["t"][ok] / camera.fx_px / np.sqrt(np.maximum(cos, 0.05))  # pixel size on the surface
