@@ -6,8 +6,10 @@
 3. a region extracted from the reference mesh around picked surface points, framed the same way.
 
 Class rules (CONVENTIONS.md) need an "outward" direction, and hinged parts the hinge line. Hints, all
-in the object frame: ``{"outward": [dx, dy, dz], "hinge": [[x, y, z], [x, y, z]]}``. Without an
-outward hint it is the mean normal of the reference surface around the part (the mounting surface).
+in the object frame: ``{"outward": [dx, dy, dz], "hinge": [[x, y, z], [x, y, z]], "up": [..]}``.
+Without an outward hint, outward is away from the box face the part is mounted by: the face whose
+outgoing rays are most blocked by the rest of the reference mesh (a drawer: out of its most exposed
+side).
 """
 from __future__ import annotations
 
@@ -83,23 +85,74 @@ def oriented_box(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return np.stack([a0, a1, n], axis=1), centre, np.array([ext2[0], ext2[1], float(np.ptp((pts - c) @ n))])
     to_origin, ext = trimesh.bounds.oriented_bounds(pts)
     T = np.linalg.inv(to_origin)
-    return T[:3, :3], T[:3, 3], np.asarray(ext, np.float64)
+    best = (T[:3, :3], T[:3, 3], np.asarray(ext, np.float64))
+    # a box about a principal axis follows the shape's symmetry planes; the minimal box of a
+    # symmetric but faceted or tubular shape can be tilted for a 0.1 % smaller volume
+    for k in (2, 0, 1):  # the thinnest direction first: the normal of a plate or an arc's plane
+        cand = box_about_axis(pts, Vt[k])
+        if np.prod(cand[2]) <= 1.01 * np.prod(ext):
+            return cand
+    return best
 
 
-def surround_normal(ref_mesh, T_op: np.ndarray, size_m: np.ndarray, shell_m: float = 0.02) -> np.ndarray | None:
-    """Area-weighted mean normal of reference faces around (not inside) a part box: the mounting
-    surface, i.e. the part's outward direction. None when there is no clear surrounding surface."""
-    cen = transform_points(np.linalg.inv(T_op), ref_mesh.triangles_center)
-    half = np.asarray(size_m) / 2
-    inside = np.all(np.abs(cen) <= half + 0.001, axis=1)
-    near = np.all(np.abs(cen) <= half + shell_m, axis=1) & ~inside
-    if not near.any():
+def symmetry_axis(pts: np.ndarray, max_gap_ratio: float = 0.3) -> np.ndarray | None:
+    """Axis of a body of revolution (knob, button, lid): the eigenvector of the points' covariance
+    whose eigenvalue stands apart from the other two. None when no eigenvalue does (a cube)."""
+    lam, vec = np.linalg.eigh(np.cov(np.asarray(pts, np.float64).T))
+    lo, hi = lam[1] - lam[0], lam[2] - lam[1]
+    if min(lo, hi) > max_gap_ratio * max(lo, hi):
         return None
-    w = ref_mesh.area_faces[near][:, None] * ref_mesh.face_normals[near]
-    m = w.sum(0)
-    if np.linalg.norm(m) < 0.3 * ref_mesh.area_faces[near].sum():
-        return None
-    return m / np.linalg.norm(m)
+    return vec[:, 0] if lo > hi else vec[:, 2]
+
+
+def box_about_axis(pts: np.ndarray, z: np.ndarray):
+    """(axes, centre, extents) of the tightest box with one axis along ``z``."""
+    import trimesh
+
+    z = _unit(z)
+    b1 = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
+    b1 /= np.linalg.norm(b1)
+    b2 = np.cross(z, b1)
+    c = pts.mean(0)
+    T2, ext2 = trimesh.bounds.oriented_bounds_2D(np.stack([(pts - c) @ b1, (pts - c) @ b2], 1))
+    R2 = T2[:2, :2].T
+    a0, a1 = R2[0, 0] * b1 + R2[1, 0] * b2, R2[0, 1] * b1 + R2[1, 1] * b2
+    axes = np.stack([a0, a1, z], axis=1)
+    local = (pts - c) @ axes
+    lo, hi = local.min(0), local.max(0)
+    return axes, c + axes @ ((lo + hi) / 2), hi - lo
+
+
+def face_exposure(ref_mesh, axes: np.ndarray, centre: np.ndarray, ext: np.ndarray, grid: int = 7,
+                  inset_m: float = 0.0005) -> np.ndarray:
+    """(3, 2) exposure of each box face (axis k, sign -/+): the mean free distance of rays leaving
+    the face along its normal through the rest of the reference mesh (faces inside the box, the
+    part's own, left out), clipped to a reach of twice the part's size (>= 3 cm), over the reach.
+    The face a part is mounted by is blocked at once (~0); free faces are ~1: a handle's back vs
+    its grip, a lid's underside, a drawer's inner end vs its front."""
+    import open3d as o3d
+
+    loc = (ref_mesh.triangles_center - centre) @ axes
+    own = np.all(np.abs(loc) <= ext / 2 + 0.001, axis=1)
+    faces = np.asarray(ref_mesh.faces)[~own]
+    out = np.ones((3, 2))
+    if len(faces) == 0:
+        return out
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(ref_mesh.vertices, np.float32)),
+                        o3d.core.Tensor(faces.astype(np.uint32)))
+    reach = max(2.0 * float(np.max(ext)), 0.03)
+    g = (np.arange(grid) + 0.5) / grid - 0.5  # inset grid over the face, in [-0.5, 0.5)
+    for k in range(3):
+        i, j = [a for a in range(3) if a != k]
+        uu, vv = np.meshgrid(g * ext[i], g * ext[j])
+        for si, sign in enumerate((-1.0, 1.0)):
+            n = sign * axes[:, k]
+            p = (centre + n * (ext[k] / 2 - inset_m) + uu.reshape(-1, 1) * axes[:, i] + vv.reshape(-1, 1) * axes[:, j])
+            rays = np.concatenate([p, np.broadcast_to(n, p.shape)], 1).astype(np.float32)
+            t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            out[k, si] = float(np.mean(np.minimum(t, reach) / reach))
+    return out
 
 
 def _pick_axis(axes: np.ndarray, candidates, direction: np.ndarray) -> tuple[int, np.ndarray]:
@@ -112,22 +165,30 @@ def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_m
     """(T_op, size_m) of the part whose points (N, 3) in the object frame are ``pts_o``: its oriented
     box, axes assigned by the class rules (module docstring)."""
     hints = hints or {}
-    axes, centre, ext = oriented_box(pts_o)
-    out = hints.get("outward")
-    if out is not None:
-        out = _unit(out)
+    axis = symmetry_axis(pts_o) if cls.name in _AXIS else None
+    if axis is not None:  # a body of revolution: its axis, not a (tilted) minimal box
+        axes, centre, ext = box_about_axis(np.asarray(pts_o, np.float64), axis)
     else:
-        out = surround_normal(ref_mesh, make_T(axes, centre), ext)
-        if out is None:  # fall back: away from the object's centre
-            out = _unit(centre - ref_mesh.bounds.mean(0))
+        axes, centre, ext = oriented_box(pts_o)
+    out = hints.get("outward")
+    out = None if out is None else _unit(out)
+    expo = face_exposure(ref_mesh, axes, centre, ext) if out is None else None
+
+    def outward_of(cands):
+        """z: the hinted direction, else away from the least exposed (mounting) face."""
+        if out is not None:
+            return _pick_axis(axes, cands, out)
+        k, si = min(((k, si) for k in cands for si in (0, 1)), key=lambda ks: expo[ks])
+        return k, -axes[:, k] if si == 1 else axes[:, k]
+
     rest = [0, 1, 2]
     name = cls.name
     if name in _BAR:
         kx = int(np.argmax(ext))
         x = axes[:, kx]
-        kz, z = _pick_axis(axes, [i for i in rest if i != kx], out)
+        kz, z = outward_of([i for i in rest if i != kx])
     elif name in _AXIS:
-        kz, z = _pick_axis(axes, rest, out)
+        kz, z = outward_of([2] if axis is not None else rest)
         kx = max((i for i in rest if i != kz), key=lambda i: ext[i])
         x = axes[:, kx]
     elif name in _HINGED:
@@ -137,8 +198,7 @@ def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_m
         h = np.asarray(hints["hinge"], np.float64)
         if h.shape != (2, 3) or np.linalg.norm(h[1] - h[0]) < 1e-6:
             raise ToolkitError('the "hinge" hint must be two distinct points [[x, y, z], [x, y, z]]')
-        kz = int(np.argmin(ext))
-        z = axes[:, kz] if axes[:, kz] @ out >= 0 else -axes[:, kz]
+        kz, z = outward_of([int(np.argmin(ext))])  # thin: z is the slab's normal, out of its front
         kx, x = _pick_axis(axes, [i for i in rest if i != kz], h[1] - h[0])
         y = np.cross(z, x)
         if (h.mean(0) - centre) @ y > 0:  # the hinge edge sits at y = -sy/2
@@ -146,8 +206,12 @@ def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_m
     elif name == "slider_drawer":
         up = _unit(hints.get("up", [0.0, 0.0, 1.0]))
         kz, z = _pick_axis(axes, rest, up)
-        horiz = out - (out @ z) * z
-        kx, x = _pick_axis(axes, [i for i in rest if i != kz], horiz if np.linalg.norm(horiz) > 1e-6 else out)
+        horiz = [i for i in rest if i != kz]
+        if out is not None:
+            kx, x = _pick_axis(axes, horiz, out - (out @ z) * z)
+        else:  # pulled out through its most exposed side (the front; the rest is inside the body)
+            kx, si = max(((k, si) for k in horiz for si in (0, 1)), key=lambda ks: expo[ks])
+            x = axes[:, kx] if si == 1 else -axes[:, kx]
     else:
         raise ToolkitError(f"no frame rule for class {name}")
     x = x - (x @ z) * z
