@@ -75,6 +75,14 @@ def test_scene_required_classes_and_sizes(scenes):
                 assert 0.009 <= max(p.size_m[:2]) <= 0.031  # buttons 1-3 cm
 
 
+def test_object_meshes_are_closed_with_outward_normals(scenes):
+    for name in SCENE_NAMES:
+        comps = scenes[(name, 0)].object_mesh.split(only_watertight=False)
+        assert len(comps) > 3
+        for c in comps:  # every component closed; a positive signed volume means outward normals
+            assert c.is_watertight and c.volume > 0, name
+
+
 def test_part_meshes_inside_their_boxes(scenes):
     for sc in scenes.values():
         for p in sc.parts:
