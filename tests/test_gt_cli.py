@@ -266,3 +266,30 @@ def test_labels_need_object_and_parts_and_pick_needs_display(done, tmp_path, mon
     _fails(invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "p.json"),
            "no display", "pairs")
     _unchanged(snap)
+
+
+def test_pick_writes_picks_and_extract_files(done, tmp_path, monkeypatch):
+    """Under a display the viewer's picked points become a picks / extract file (viewer stubbed:
+    the editing window needs a person)."""
+    import gt_tools.pick as pick
+
+    work, _ = done
+    pts = {"object.ply": np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0.05]]),
+           "mesh.ply": np.array([[1, 0, 0], [1.1, 0, 0], [1, 0.1, 0.05]])}
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(pick, "pick_points", lambda path, title: pts[path.name])
+    (work / "recon/mesh.ply").write_bytes(b"")  # the stub never reads it
+    r = invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "p.json")
+    assert r.exit_code == 0, r.output
+    d = json.loads((tmp_path / "p.json").read_text())
+    assert [p["scene"]["world"] for p in d["pairs"]] == pts["mesh.ply"].tolist()
+    from gt_tools.picks import load_picks
+
+    assert len(load_picks(tmp_path / "p.json")) == 3  # a valid picks file
+    r = invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "e.json",
+               "--mode", "extract")
+    assert r.exit_code == 0 and json.loads((tmp_path / "e.json").read_text())["points"] == pts["object.ply"].tolist()
+    pts["mesh.ply"] = pts["mesh.ply"][:2]
+    _fails(invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "q.json"),
+           "same order")
+    assert not (tmp_path / "q.json").exists()
