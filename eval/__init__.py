@@ -24,7 +24,8 @@ from .segment import part_points_from_mask, sample_points
 @dataclass(frozen=True)
 class EvalConfig:
     n_points: int = 1024  # points per part sent to the model (the SAFAG/GAPartNet input size)
-    box_margin_m: float = 0.01  # a measured point this far outside the label's box still belongs (depth noise)
+    depth_margin_m: float = 0.01  # measured depth this far in front of or behind the label's box still belongs (noise)
+    box_grow_m: float = 0.003  # the box is grown by this for the pixel test (label and mask edges are not exact)
     min_points: int = 64  # fewer segmented points than this: the frame is skipped, not guessed at
     seed: int = 0  # point sampling
     batch_size: int = 32  # parts per model call
@@ -95,7 +96,8 @@ def segment_all(session: Session, labels: dict, cfg: EvalConfig, progress=None):
         depth = session.read_depth_m(pos[idx])
         for name, cls, f, size in entries:
             mask = read_mask(mask_path(session, name, f), depth.shape)
-            pts, _ = part_points_from_mask(depth, mask, cam, np.asarray(f["T_cp"], float), size, cfg.box_margin_m)
+            pts, _ = part_points_from_mask(depth, mask, cam, np.asarray(f["T_cp"], float), size,
+                                            cfg.depth_margin_m, cfg.box_grow_m)
             if len(pts) < cfg.min_points:
                 skipped.append({"part": name, "class": cls, "index": idx, "n_segmented": int(len(pts)),
                                 "reason": f"{len(pts)} segmented points < min_points {cfg.min_points}"})

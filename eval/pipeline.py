@@ -1,7 +1,8 @@
 """`run`: recon, gt object, gt part(s), gt labels and eval in one go, skipping current stages.
 
 Each stage's stamp (eval/stamps.py) sits next to its outputs: recon/.stamp-recon.json,
-gt/.stamp-object.json, gt/parts/.stamp-part-NAME.json, gt/.stamp-labels.json, eval/.stamp-eval.json.
+gt/.stamp-object.json, gt/.stamp-part-NAME.json (not in gt/parts/: every JSON there is read as a
+part), gt/.stamp-labels.json, eval/.stamp-eval.json.
 """
 from __future__ import annotations
 
@@ -125,7 +126,7 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
     for p in parts:
         needs_object = p.annotation is None  # a mesh or an extract is placed through the object's pose
         stages.append(Stage(
-            f"gt part {p.name}", gt / "parts" / f".stamp-part-{p.name}.json",
+            f"gt part {p.name}", gt / f".stamp-part-{p.name}.json",
             lambda p=p: gt_tools.run_part(root, p.name, p.cls, gapartnet=p.annotation, link=p.link, mesh_path=p.mesh,
                                           picks_path=p.picks, extract=p.extract, cfg=cfg["part"]),
             inputs=p.files() + ([gt / "object.json"] if needs_object else []), outputs=[gt / "parts" / f"{p.name}.json"],
