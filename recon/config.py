@@ -32,7 +32,7 @@ class ReconConfig:
     track_voxel_m: float = 0.004
     """Voxel size of the tracking cloud (fine stage); the coarse stage uses twice this."""
     normal_radius_m: float = 0.015
-    """Radius of the normal estimation neighbourhood (at most 30 neighbours)."""
+    """Radius of the normal estimation neighbourhood (at most 20 neighbours)."""
     icp_max_dist_m: tuple = (0.03, 0.015)
     """Maximum correspondence distance of the two point-to-plane ICP stages (paper: 3 cm, 1.5 cm)."""
     icp_iterations: tuple = (30, 30)
@@ -45,11 +45,12 @@ class ReconConfig:
     """Frames need an inlier RMSE below this to be fused (paper: 3 cm)."""
     min_points: int = 500
     """A frame with fewer tracking points than this after cropping is dropped (too little to track)."""
-    degeneracy_ratio: float = 0.01
-    """A direction of the ICP solution whose point-to-plane Hessian eigenvalue is below this fraction
-    of the largest one is weak: it is taken from the constant-velocity prior instead (ICP slides
-    along flat views without the fitness/RMSE gate noticing)."""
-    max_step_m: float = 0.10
+    degeneracy_ratio: float = 0.001
+    """A frame whose point-to-plane Hessian has an eigenvalue below this fraction of the largest is
+    degenerate (ICP slides along flat views without the fitness/RMSE gate noticing): the
+    constant-velocity prior is added as a soft constraint of weight ratio * largest eigenvalue, so the
+    weak directions follow the prior and the well-constrained ones follow ICP."""
+    max_step_m: float = 0.15
     """A solution more than this far from the prediction counts as a tracking failure."""
     max_step_deg: float = 20.0
     """A solution rotated more than this from the prediction counts as a tracking failure."""
@@ -67,12 +68,14 @@ class ReconConfig:
     """Pose-graph optimisation over keyframes with loop edges (off reproduces the paper's chain)."""
     loop_max_dist_m: float = 0.30
     """Keyframe pairs whose cameras are closer than this are loop candidates ..."""
-    loop_max_angle_deg: float = 45.0
+    loop_max_angle_deg: float = 30.0
     """... and whose viewing directions differ less than this ..."""
-    loop_min_gap: int = 4
+    loop_min_gap: int = 10
     """... and that are at least this many keyframes apart."""
-    loop_min_fitness: float = 0.4
-    """A loop edge is kept only when its ICP fitness (at the fine distance) exceeds this."""
+    loop_min_fitness: float = 0.8
+    """A loop edge is kept only when its ICP fitness (at the fine distance) exceeds this ..."""
+    loop_min_eig_ratio: float = 0.005
+    """... and its Hessian eigenvalue ratio exceeds this (a wrong loop edge bends the whole graph)."""
 
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
     voxel_size_m: float = 0.004

@@ -52,7 +52,7 @@ def optimise_keyframes(keyframes: list[Keyframe], cfg: ReconConfig) -> tuple[lis
     for i, j in loop_candidates(T_wk, cfg):
         T_init = inv_T(T_wk[i]) @ T_wk[j]  # keyframe j -> keyframe i by the tracked poses
         r = register(keyframes[j].cloud, keyframes[i].cloud, T_init, None, cfg)
-        if r.fitness < cfg.loop_min_fitness or r.inlier_rmse_m > cfg.max_inlier_rmse_m or r.eig_ratio < cfg.degeneracy_ratio:
+        if r.fitness < cfg.loop_min_fitness or r.inlier_rmse_m > cfg.max_inlier_rmse_m or r.eig_ratio < cfg.loop_min_eig_ratio:
             continue
         D = inv_T(T_init) @ r.T_ts
         graph.edges.append(reg.PoseGraphEdge(j, i, r.T_ts, _information(keyframes[j], keyframes[i], r.T_ts, cfg),

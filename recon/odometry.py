@@ -33,6 +33,7 @@ def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, cf
     """Coarse-then-fine point-to-plane ICP with a Tukey kernel; returns the fine stage's result
     (transformation maps source into target)."""
     est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.tukey_k_m))
+    tgt.ensure_normals()
     T = np.asarray(T_init, dtype=np.float64)
     res = None
     for (s, t), dist, iters in zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)), cfg.icp_max_dist_m,
@@ -61,12 +62,14 @@ def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_norma
 
 def constrain_weak_directions(T_icp: np.ndarray, T_prior: np.ndarray, H: np.ndarray, c: np.ndarray,
                               L: float, ratio: float) -> tuple[np.ndarray, float, bool]:
-    """Keep the ICP update from the prior only along well-constrained directions.
+    """Pull the ICP solution towards the prior along weakly constrained directions.
 
-    The update D = T_icp @ inv(T_prior) is written as a twist about ``c`` in [L*omega, t]
-    coordinates and projected onto the eigenvectors of ``H`` whose eigenvalue is at least ``ratio``
-    times the largest. Returns (T, eig_ratio, degenerate)."""
-    lam, V = np.linalg.eigh(H)
+    The update D = T_icp @ inv(T_prior) is written as a twist xi about ``c`` in [L*omega, t]
+    coordinates. When the smallest eigenvalue of ``H`` is below ``ratio`` times the largest, the prior
+    is added as a soft constraint of weight w = ratio * lambda_max: xi' = (H + w I)^-1 H xi, so
+    directions with eigenvalue >> w keep ICP's answer and those << w keep the prior's.
+    Returns (T, eig_ratio, degenerate)."""
+    lam = np.linalg.eigvalsh(H)
     lam_max = max(lam[-1], 1e-12)
     eig_ratio = float(max(lam[0], 0.0) / lam_max)
     if eig_ratio >= ratio:
@@ -75,8 +78,7 @@ def constrain_weak_directions(T_icp: np.ndarray, T_prior: np.ndarray, H: np.ndar
     omega = Rotation.from_matrix(D[:3, :3]).as_rotvec()
     t_c = D[:3, :3] @ c + D[:3, 3] - c  # translation of the rotation-about-c form
     xi = np.concatenate([omega * L, t_c])
-    strong = V[:, lam >= ratio * lam_max]
-    xi = strong @ (strong.T @ xi)
+    xi = np.linalg.solve(H + ratio * lam_max * np.eye(6), H @ xi)
     R = Rotation.from_rotvec(xi[:3] / L).as_matrix()
     D2 = make_T(R, c + xi[3:] - R @ c)
     return D2 @ T_prior, eig_ratio, True
@@ -108,6 +110,8 @@ def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior
 def global_register(src: TrackingCloud, tgt: TrackingCloud, cfg: ReconConfig) -> np.ndarray:
     """FPFH + RANSAC on the coarse clouds (no initial guess); returns T_ts (source -> target)."""
     v = 2 * cfg.track_voxel_m
+    src.ensure_normals()
+    tgt.ensure_normals()
     feats = [reg.compute_fpfh_feature(p.coarse, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
              for p in (src, tgt)]
     o3d.utility.random.seed(0)
@@ -194,7 +198,7 @@ class Tracker:
         T_wc = rigid(kf.T_wc @ r.T_ts)
         out = FrameTrack(T_wc, r.fitness, r.inlier_rmse_m, r.eig_ratio, r.degenerate, relocalised,
                          keyframe=kid, T_kf_c=r.T_ts)
-        self._velocity = inv_T(T_last) @ T_wc if gap == 1 and relocalised is None else np.eye(4)
+        self._velocity = inv_T(T_last) @ T_wc if gap == 1 else np.eye(4)
         self._last = (pos, T_wc)
         step_m, step_deg = _step(kf.T_wc, T_wc)
         if (step_m > cfg.keyframe_step_m or step_deg > cfg.keyframe_step_deg or r.fitness < cfg.keyframe_fitness

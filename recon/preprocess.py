@@ -49,20 +49,26 @@ def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, seed: int = 0):
 @dataclass
 class TrackingCloud:
     """One frame's tracking clouds in its camera frame: ``fine`` at track_voxel_m, ``coarse`` at
-    twice that, both with normals facing the camera. ``plane`` is the removed plane or None."""
+    twice that. ``plane`` is the removed plane or None. Normals (facing the camera) are computed
+    only when the frame serves as an ICP target (``ensure_normals``): most frames never do."""
     fine: o3d.geometry.PointCloud
     coarse: o3d.geometry.PointCloud
     plane: np.ndarray | None
     plane_fraction: float
+    normal_radius_m: float
+    voxel_m: float  # of the fine cloud; the coarse one has twice this
 
     def __len__(self) -> int:
         return len(self.fine.points)
 
+    def ensure_normals(self) -> "TrackingCloud":
+        if not self.fine.has_normals():
+            self.fine.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=self.normal_radius_m, max_nn=20))
+            self.fine.orient_normals_towards_camera_location(np.zeros(3))
+            self.coarse = self.fine.voxel_down_sample(2 * self.voxel_m)  # averages the normals
+            self.coarse.normalize_normals()
+        return self
 
-def _with_normals(pcd: o3d.geometry.PointCloud, radius_m: float) -> o3d.geometry.PointCloud:
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=30))
-    pcd.orient_normals_towards_camera_location(np.zeros(3))
-    return pcd
 
 
 def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> TrackingCloud:
@@ -76,7 +82,6 @@ def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) ->
         else:
             plane = None
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
-    fine = _with_normals(pcd.voxel_down_sample(cfg.track_voxel_m), cfg.normal_radius_m)
-    coarse = fine.voxel_down_sample(2 * cfg.track_voxel_m)  # keeps (averaged) normals
-    coarse.normalize_normals()
-    return TrackingCloud(fine, coarse, plane, fraction)
+    fine = pcd.voxel_down_sample(cfg.track_voxel_m)
+    return TrackingCloud(fine, fine.voxel_down_sample(2 * cfg.track_voxel_m), plane, fraction,
+                         cfg.normal_radius_m, cfg.track_voxel_m)

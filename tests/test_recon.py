@@ -1,0 +1,213 @@
+"""recon: tracking and fusion on a short synthetic scan and on the real tote recording (against their
+known poses), the degeneracy constraint, re-localisation, loop closure, colour registration and bad
+input through the CLI."""
+import json
+import shutil
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+from typer.testing import CliRunner
+
+import cli
+from capture.importers import import_tsdf_fusion
+from capture.synth import SynthConfig
+from capture.synth import run as synth_run
+from core.camera import PinholeCamera
+from core.se3 import inv_T, is_rigid, make_T, transform_points
+from core.session import Session
+from recon import poses_after_loop_closure, run, track_session
+from recon.config import ReconConfig
+from recon.evaluate import ate, chamfer_m
+from recon.fusion import color_in_depth
+from recon.odometry import constrain_weak_directions, point_to_plane_hessian
+
+runner = CliRunner()
+FRAMES = 40  # one 360-degree orbit in 40 frames: 9 degrees and ~9 cm per frame, a hard, fast scan
+SMALL = SynthConfig(resolution_scale=0.25)  # 256x192 depth: the test renders in ~10 s
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    """A quarter-resolution drawer-cabinet orbit (seed 1), reconstructed once through the CLI."""
+    root = tmp_path_factory.mktemp("recon") / "cab"
+    synth_run(root, "drawer_cabinet", FRAMES, seed=1, cfg=SMALL)
+    res = runner.invoke(cli.app, ["recon", str(root)])
+    assert res.exit_code == 0, res.output
+    return root, res.output
+
+
+def _traj(root):
+    return json.loads((root / "recon" / "trajectory.json").read_text())
+
+
+def _poses(traj):
+    return [None if f["T_wc"] is None else np.array(f["T_wc"]) for f in traj["frames"]]
+
+
+def test_synthetic_scan_trajectory(synth):
+    root, output = synth
+    assert "tracked 40/40 frames" in output
+    traj = _traj(root)
+    assert [f["index"] for f in traj["frames"]] == list(range(FRAMES))
+    for f in traj["frames"]:
+        assert {"index", "T_wc", "used_for_fusion", "fitness", "inlier_rmse_m", "dropped_reason"} <= set(f)
+        assert is_rigid(np.array(f["T_wc"])) and f["used_for_fusion"] and f["dropped_reason"] is None
+    assert traj["config"] == json.loads(json.dumps(ReconConfig().__dict__))  # resolved defaults saved
+    poses = _poses(traj)
+    assert np.allclose(poses[0], np.eye(4), atol=1e-9)  # world frame = first camera frame
+    err, _, per_frame = ate(poses, Session.load(root).gt_T_wc())
+    # 256x192 depth and 9-degree steps: measured 5-6 mm; the full-resolution 120-frame benchmark is
+    # the 3 mm target. 12 mm leaves room for thread-order differences and still fails on real drift.
+    assert err < 0.012, f"ATE {err * 1000:.1f} mm"
+    assert per_frame.max() < 0.025
+
+
+def test_synthetic_mesh(synth):
+    root, _ = synth
+    s = Session.load(root)
+    mesh = o3d.io.read_triangle_mesh(str(root / "recon" / "mesh.ply"))
+    assert len(mesh.triangles) > 1000 and mesh.has_vertex_normals() and mesh.has_vertex_colors()
+    colors = np.asarray(mesh.vertex_colors)
+    assert colors.std(0).max() > 0.05  # real colour, not a constant
+    # align the recon world to the truth world (ATE alignment), crop to the object, compare
+    gt = s.ground_truth
+    _, T_align, _ = ate(_poses(_traj(root)), s.gt_T_wc())
+    T_wo = np.array(gt["objects"][0]["T_wo"])
+    obj = o3d.io.read_triangle_mesh(str(root / gt["objects"][0]["mesh"]))
+    lo, hi = np.asarray(obj.vertices).min(0), np.asarray(obj.vertices).max(0)
+    pts_o = transform_points(inv_T(T_wo) @ T_align, np.asarray(mesh.vertices))
+    near = np.all((pts_o > lo - [0.01, 0.01, -0.01]) & (pts_o < hi + 0.01), axis=1)  # above the table
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(obj))
+    d = scene.compute_distance(o3d.core.Tensor(pts_o[near].astype(np.float32))).numpy()
+    assert near.sum() > 500
+    # accuracy of the fused surface at quarter resolution (4 mm voxels, 2.5 mm pixels at 0.6 m):
+    # measured median ~1.5 mm; 4 mm fails on a mis-tracked or mis-fused scan
+    assert np.median(d) < 0.004, f"median {np.median(d) * 1000:.1f} mm"
+
+
+def test_loop_closure_corrects_the_orbit(synth):
+    root, _ = synth
+    s = Session.load(root)
+    cfg = ReconConfig()
+    tracks, tracker, _ = track_session(s, cfg)
+    chain, _ = poses_after_loop_closure(tracks, tracker, ReconConfig(loop_closure=False))
+    closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
+    assert loops and all(j - i >= cfg.loop_min_gap for i, j in (lp["keyframes"] for lp in loops))
+    assert any(lp["frames"][0] == 0 and lp["frames"][1] >= FRAMES - 5 for lp in loops)  # end meets start
+    e_chain, e_closed = ate(chain, s.gt_T_wc())[0], ate(closed, s.gt_T_wc())[0]
+    assert e_closed < e_chain, (e_closed, e_chain)  # measured 8.9 -> 5.7 mm
+
+
+def test_relocalisation_and_dropped_frames(synth, tmp_path):
+    """A camera jump (three frames cut from the session: 27 degrees and ~27 cm between neighbours)
+    breaks the constant-velocity prediction: the frame is re-localised against a keyframe and
+    tracking goes on. An empty depth frame is dropped with its reason."""
+    root, _ = synth
+    work = tmp_path / "cab"
+    shutil.copytree(root, work, ignore=shutil.ignore_patterns("recon"))
+    data = json.loads((work / "session.json").read_text())
+    keep = [i for i in range(FRAMES) if i not in (11, 12, 13)]
+    data["frames"] = [data["frames"][i] for i in keep]
+    data["ground_truth"]["T_wc"] = [data["ground_truth"]["T_wc"][i] for i in keep]
+    (work / "session.json").write_text(json.dumps(data))
+    s = Session.load(work)
+    cv2.imwrite(str(work / s.frames[20]["depth"]), np.zeros((192, 256), np.uint16))
+    run(work, ReconConfig(loop_closure=False))
+    frames = _traj(work)["frames"]
+    assert frames[11]["index"] == 14 and frames[11]["relocalised"]  # the frame after the jump
+    assert "from the prediction" in frames[11]["relocalised"]
+    assert frames[20]["T_wc"] is None and not frames[20]["used_for_fusion"]
+    assert "too few points" in frames[20]["dropped_reason"]
+    assert sum(f["T_wc"] is None for f in frames) == 1
+    poses = _poses(_traj(work))
+    err, _, per_frame = ate(poses, s.gt_T_wc())
+    # measured 8.4-9.1 mm without loop closure (the intact scan: 8.9 mm), so no drift from the jump
+    assert err < 0.015 and per_frame[10:13].max() < 0.02, (err, per_frame[10:13])
+
+
+def test_tote_recording(shared_data, tmp_path):
+    """The real, sparse RealSense recording against its reference poses (the 10 mm target)."""
+    root = tmp_path / "tote"
+    import_tsdf_fusion(shared_data / "realsense_tote", root)
+    summary = run(root)
+    assert summary["tracked"] == 50 and summary["fused"] == 50
+    err, _, _ = ate(_poses(_traj(root)), Session.load(root).gt_T_wc())
+    assert err < 0.010, f"ATE {err * 1000:.1f} mm"  # measured 4.7-6 mm
+
+
+def test_degenerate_plane_follows_the_prior():
+    """A single plane constrains only z and two tilts: ICP's 5 cm slide along x must be undone while
+    its 2 mm correction along the normal is kept."""
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-0.2, 0.2, (2000, 2)), np.zeros(2000)]
+    normals = np.tile([0.0, 0.0, 1.0], (2000, 1))
+    H, c, L = point_to_plane_hessian(pts, pts, normals, 0.02)
+    T_icp = make_T(None, [0.05, 0.0, 0.002])
+    T, ratio, degenerate = constrain_weak_directions(T_icp, np.eye(4), H, c, L, 0.001)
+    assert degenerate and ratio < 1e-6
+    # the soft prior (weight 0.001 x the largest eigenvalue) shrinks the strong direction by 0.1 %
+    assert abs(T[0, 3]) < 1e-4 and abs(T[2, 3] - 0.002) < 1e-5
+    T2, _, degenerate2 = constrain_weak_directions(T_icp, np.eye(4), np.eye(6), c, L, 0.001)
+    assert not degenerate2 and np.allclose(T2, T_icp)  # well conditioned: ICP's answer stands
+
+
+def test_color_registered_to_depth():
+    """A plane at 1 m seen by a colour camera 10 cm to the right: colour column u + fx * (-0.1) / 1."""
+    cam = PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    depth = np.ones((48, 64), np.float32)
+    color = np.zeros((48, 64, 3), np.uint8)
+    color[:, :, 1] = (np.arange(64) * 4)[None, :]  # green ramp along u
+    T_kc = make_T(None, [-0.1, 0.0, 0.0])  # colour camera at x = +0.1 in the depth frame
+    rgb = color_in_depth(color, depth, cam, cam, T_kc)
+    u = 20
+    assert rgb[10, u, 1] == color[10, u - 5, 1]  # shifted by fx * 0.1 / 1 m = 5 px
+    assert (rgb[:, :5] == 0).all()  # outside the colour image: black
+
+
+def _cli(*args):
+    return runner.invoke(cli.app, ["recon", *map(str, args)])
+
+
+def test_bad_input(synth, tmp_path):
+    root, _ = synth
+    work = tmp_path / "cab"
+    shutil.copytree(root, work)
+    before = (work / "recon" / "trajectory.json").read_bytes()
+
+    bad_cfg = tmp_path / "bad.json"
+    bad_cfg.write_text('{"voxel_size": 0.01}')
+    res = _cli(work, "--config", bad_cfg)
+    assert res.exit_code == 1 and "unknown setting" in res.output and "voxel_size_m" in res.output
+
+    s = Session.load(work)
+    depth5 = work / s.frames[5]["depth"]
+    good = depth5.read_bytes()
+    depth5.write_bytes(b"not a png")
+    res = _cli(work)
+    assert res.exit_code == 1 and "000005.png" in res.output and "readable" in res.output
+    cv2.imwrite(str(depth5), np.zeros((100, 100), np.uint16))
+    res = _cli(work)
+    assert res.exit_code == 1 and "100x100" in res.output
+    depth5.write_bytes(good)
+    assert (work / "recon" / "trajectory.json").read_bytes() == before  # nothing lost
+
+    crop = tmp_path / "crop.json"
+    crop.write_text('{"depth_max_m": 0.2}')  # nothing of the scene is that close
+    res = _cli(work, "--config", crop)
+    assert res.exit_code == 1 and "could be tracked" in res.output and "depth_max_m" in res.output
+    frames = _traj(work)["frames"]
+    assert all(f["T_wc"] is None and "too few points" in f["dropped_reason"] for f in frames)
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    data = json.loads((work / "session.json").read_text())
+    data["frames"], data["ground_truth"] = [], None
+    (empty / "session.json").write_text(json.dumps(data))
+    res = _cli(empty)
+    assert res.exit_code == 1 and "no frames" in res.output
+
+    res = _cli(tmp_path / "missing")
+    assert res.exit_code == 1 and "not found" in res.output
