@@ -65,10 +65,11 @@ def plot_errors_vs_frame(rows: list[dict]) -> bytes:
     fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
     for part in sorted({r["part"] for r in rows}):
         rs = sorted((r for r in rows if r["part"] == part), key=lambda r: r["index"])
-        x = [r["index"] for r in rs]
+        x = np.array([r["index"] for r in rs], float)
+        gap = np.flatnonzero(np.diff(x) > 1) + 1  # frames where the part is not scored: break the line
         for ax, key, scale in ((axes[0], "rot_err_deg", 1.0), (axes[1], "trans_err_m", 100.0)):
-            y = [r[key] * scale for r in rs]
-            ax.plot(x, y, ".-", ms=4, lw=1, label=part)
+            y = np.array([r[key] * scale for r in rs])
+            ax.plot(np.insert(x, gap, np.nan), np.insert(y, gap, np.nan), ".-", ms=4, lw=1, label=part)
             fx = [r["index"] for r in rs if r["flagged"]]
             fy = [r[key] * scale for r in rs if r["flagged"]]
             if fx:
