@@ -144,7 +144,7 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
     def eval_stage():
         import safag
 
-        ckpt = Path(checkpoint) if checkpoint else Path(safag.__file__).parent / "checkpoints" / "safag_default.pt"
+        ckpt = Path(checkpoint) if checkpoint else Path(safag.DEFAULT_CHECKPOINT)
         label_files = sorted((gt / "labels").glob("*.json"))
         return Stage("eval", root / "eval" / ".stamp-eval.json",
                      lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
