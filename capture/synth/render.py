@@ -38,7 +38,7 @@ class SynthConfig:
     """Settings of the synthetic camera (defaults: an Intel L515 at 1024x768 hand-held around the
     object, as in the paper's capture)."""
     frames: int = 120  # frames in the scan (one full 360-degree orbit)
-    fps: float = 30.0  # frame rate for the time stamps
+    fps: float = 4.0  # frames per second for the time stamps (the paper keeps 4 per second)
     depth_camera: PinholeCamera = L515_DEPTH  # full-resolution depth intrinsics
     depth_scale_m: float = L515_DEPTH_SCALE_M  # metres per raw depth unit (L515: 0.25 mm)
     color_camera: PinholeCamera = L515_COLOR_1280  # full-resolution colour intrinsics
@@ -90,6 +90,8 @@ class SynthConfig:
             return f"resolution_scale = {self.resolution_scale} must be in [0.05, 2]"
         if self.frames < 1:
             return f"frames = {self.frames} must be at least 1"
+        if not self.fps > 0:
+            return f"fps = {self.fps} must be positive"
         for name in ("depth_camera", "color_camera"):
             bad = getattr(self, name).problem()
             if bad:
@@ -298,7 +300,7 @@ def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.nda
     out = z + sigma * rng.standard_normal(z.shape)
     angle = np.degrees(np.arccos(c))
     p_graze = np.clip((angle - cfg.grazing_start_deg) / max(cfg.grazing_full_deg - cfg.grazing_start_deg, 1e-6), 0, 1)
-    u = rng.random((3,) + z.shape)
+    u = rng.random((3,) + z.shape, dtype=np.float32)
     drop = (u[0] < p_graze) | (u[2] < cfg.speckle_drop_prob)
     if albedo is not None and cfg.dark_albedo > 0:
         p_dark = cfg.dark_drop_prob * np.clip((cfg.dark_albedo - albedo) / cfg.dark_albedo, 0, 1)
@@ -307,7 +309,7 @@ def l515_noise(depth_m: np.ndarray, incidence_cos: np.ndarray, edge_mask: np.nda
     mixed = edge_mask & ~edge_drop & (u[1] < cfg.edge_drop_prob + cfg.edge_mixed_prob)
     if mixed.any():  # flying pixels: somewhere between this depth and the farthest neighbour's
         far = cv2.dilate(depth_m.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.float64)
-        t = rng.random(z.shape)
+        t = rng.random(z.shape, dtype=np.float32)
         out = np.where(mixed & (far > 0), z + t * (far - z), out)
     out[~valid | drop | edge_drop] = 0.0
     return out.astype(np.float32)
