@@ -369,6 +369,12 @@ def test_cli_capture_synth_and_bad_input(tmp_path):
     assert r.exit_code == 1 and "frames" in r.output
     r = runner.invoke(app, ["capture", "synth", str(cfg), "--config", str(cfg)])  # OUT is a file
     assert r.exit_code == 1 and "not a folder" in r.output
+    user = tmp_path / "mine" / "reference"  # a folder with the user's own reference files
+    user.mkdir(parents=True)
+    (user / "cad.ply").write_text("ply")
+    r = runner.invoke(app, ["capture", "synth", str(tmp_path / "mine"), "--overwrite", "--config", str(cfg)])
+    assert r.exit_code == 1 and "not written by `capture synth`" in r.output
+    assert (user / "cad.ply").read_text() == "ply"
 
 
 def test_object_placement_on_the_table():

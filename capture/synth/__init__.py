@@ -5,6 +5,7 @@ user-side reference inputs under SESSION/reference/ (see docs/synthetic.md).
 """
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -60,6 +61,20 @@ def _write_reference(root: Path, scene: SynthScene) -> None:
     write_json_atomic(ref / "link_annotation_gapartnet.json", gapartnet_annotation(scene))
 
 
+def _check_replaceable(root: Path) -> None:
+    """reference/ and truth/ are rewritten from scratch: refuse if they hold someone else's files
+    (a folder without a synthetic session in it)."""
+    mine = False
+    try:
+        mine = "synthetic" in json.loads((root / "session.json").read_text())
+    except (OSError, ValueError):
+        pass
+    for sub in ("reference", "truth"):
+        if (root / sub).exists() and not mine:
+            raise ToolkitError(f"{root / sub}: exists and was not written by `capture synth` (no synthetic "
+                               "session here); move it away or choose a new output folder")
+
+
 def ground_truth_object(scene: SynthScene, T_wo: np.ndarray) -> dict:
     return {"name": scene.name, "mesh": "reference/object.ply", "T_wo": T_wo.tolist(), "host": scene.host,
             "parts": [{"name": p.name, "class": p.cls, "T_op": p.T_op.tolist(), "size_m": p.size_m.tolist(),
@@ -87,6 +102,7 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
     root = Path(out_dir)
     if root.exists() and not root.is_dir():
         raise ToolkitError(f"{root}: exists and is not a folder; choose a new output folder")
+    _check_replaceable(root)
     rng = np.random.default_rng(seed)
     # independent streams: the object and trajectory do not change with the rendering settings
     rng_scene, rng_place, rng_traj, rng_render = (np.random.default_rng(s) for s in rng.integers(1 << 63, size=4))
