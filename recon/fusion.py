@@ -49,7 +49,7 @@ class TSDFFusion:
         self.vbg = o3d.t.geometry.VoxelBlockGrid(
             attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
             attr_channels=((1), (1), (3)), voxel_size=cfg.voxel_size_m, block_resolution=16,
-            block_count=20000)  # the hash map grows past this when needed
+            block_count=2000)  # 80 kB per block; the hash map grows past this when needed
 
     def integrate(self, depth_m: np.ndarray, rgb: np.ndarray, T_wc: np.ndarray) -> None:
         """Fuse one frame: cropped (H, W) float depth in metres, (H, W, 3) uint8 RGB registered to it,

@@ -1,0 +1,233 @@
+"""Reconstruction: trajectory error, speed, memory and mesh accuracy.
+
+Synthetic full-resolution orbits (1024x768 depth, 120 frames, one scene per seed; seeds not used by
+the tests) and the real tote recording. For each: ATE (rigid alignment, no scale) of our tracking
+with and without loop closure, of Open3D's RGB-D odometry (``compute_rgbd_odometry`` with its
+defaults, frame to frame, chained) on the same frames, the ratio; milliseconds per frame by step;
+the symmetric Chamfer distance of the fused mesh to the true object (synthetic only).
+Synthetic sessions are rendered once into --cache (about 6 minutes each on 2 cores) and re-used.
+Run: .venv/bin/python benchmarks/bench_recon.py [--seeds 101,102,103,104,105] [--frames 120]
+     [--skip-open3d] [--no-tote] [--cache DIR] [--quick]   (--quick: one seed, no Open3D)
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
+
+SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
+TOTE = REPO.parent / "shared" / "data" / "realsense_tote"
+
+
+def synth_session(cache: Path, scene: str, seed: int, frames: int) -> Path:
+    """Render (in a subprocess, so its memory is not counted here) or re-use a cached session."""
+    root = cache / f"{scene}_s{seed}_f{frames}"
+    if not (root / ".done").is_file():
+        subprocess.run([sys.executable, str(REPO / "cli.py"), "capture", "synth", str(root), "--scene", scene,
+                        "--frames", str(frames), "--seed", str(seed), "--overwrite"], check=True,
+                       stdout=subprocess.DEVNULL)
+        (root / ".done").touch()
+    return root
+
+
+def tote_session(cache: Path) -> Path:
+    from capture.importers import import_tsdf_fusion
+
+    root = cache / "tote"
+    if not (root / "session.json").is_file():
+        import_tsdf_fusion(TOTE, root, overwrite=True)
+    return root
+
+
+def open3d_odometry(s) -> list[np.ndarray]:
+    """Open3D's RGB-D odometry with its defaults, frame i against frame i-1, chained (a failed pair
+    keeps the previous pose). Colour is registered to depth first (Open3D assumes it is)."""
+    import open3d as o3d
+
+    from recon.fusion import color_in_depth
+
+    cam_d, cam_k, T_kc = s.depth_camera, s.color_camera, s.T_kc
+    intr = cam_d.to_open3d()
+
+    def rgbd(i):
+        depth_m = s.read_depth_m(i)
+        rgb = color_in_depth(s.read_color(i), depth_m, cam_d, cam_k, T_kc)
+        return o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(rgb)), o3d.geometry.Image(depth_m), depth_scale=1.0)
+
+    poses, prev = [np.eye(4)], rgbd(0)
+    for i in range(1, len(s)):
+        cur = rgbd(i)
+        ok, T_prev_cur, _ = o3d.pipelines.odometry.compute_rgbd_odometry(cur, prev, intr)
+        poses.append(poses[-1] @ (T_prev_cur if ok else np.eye(4)))
+        prev = cur
+    return poses
+
+
+def mesh_chamfer(s, mesh, T_true_est: np.ndarray) -> dict:
+    """Symmetric Chamfer (point to surface, both ways) between the fused mesh and the true object,
+    in the object's neighbourhood: its bounding box + 1 cm, above the table top (z > 5 mm in the object
+    frame). The truth side is 50k area-uniform samples of the object mesh that at least one true
+    camera sees (ray cast, incidence < 75 degrees), so unscanned surfaces (the underside) don't count."""
+    import open3d as o3d
+    import trimesh
+
+    from core.se3 import inv_T, transform_points
+
+    obj = s.ground_truth["objects"][0]
+    T_wo = np.asarray(obj["T_wo"])
+    ref = trimesh.load(s.root / obj["mesh"], process=False)
+    lo, hi = ref.vertices.min(0) - 0.01, ref.vertices.max(0) + 0.01
+    lo[2] = 0.005
+
+    def inside(p_o):
+        return np.all((p_o > lo) & (p_o < hi), axis=1)
+
+    def scene_of(V, F):
+        sc = o3d.t.geometry.RaycastingScene()
+        sc.add_triangles(o3d.core.Tensor(np.asarray(V, np.float32)), o3d.core.Tensor(np.asarray(F, np.uint32)))
+        return sc
+
+    V_o = transform_points(inv_T(T_wo) @ T_true_est, np.asarray(mesh.vertices))
+    est_scene = scene_of(V_o, np.asarray(mesh.triangles))
+    true_scene = scene_of(ref.vertices, ref.faces)
+    est_pts = V_o[inside(V_o)]
+    samples, face = trimesh.sample.sample_surface(ref, 50000, seed=0)
+    normals = ref.face_normals[face]
+    keep = inside(samples)
+    seen = np.zeros(len(samples), bool)
+    gt_T_wc = s.gt_T_wc()
+    for T_wc in gt_T_wc[::5]:
+        eye_o = transform_points(inv_T(T_wo), T_wc[None, :3, 3])[0]
+        d = samples - eye_o
+        dist = np.linalg.norm(d, axis=1)
+        d /= dist[:, None]
+        cos = -(d * normals).sum(1)
+        rays = np.hstack([np.repeat(eye_o[None], len(d), 0), d]).astype(np.float32)
+        t_hit = true_scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        seen |= (t_hit > dist - 0.002) & (cos > np.cos(np.radians(75))) & (dist < 1.2)
+    truth_pts = samples[keep & seen]
+    d_et = true_scene.compute_distance(o3d.core.Tensor(est_pts.astype(np.float32))).numpy()
+    d_te = est_scene.compute_distance(o3d.core.Tensor(truth_pts.astype(np.float32))).numpy()
+    return {"chamfer_m": float((d_et.mean() + d_te.mean()) / 2), "accuracy_m": float(d_et.mean()),
+            "completeness_m": float(d_te.mean()), "est_points": len(est_pts), "truth_points": len(truth_pts)}
+
+
+def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
+    from core.session import Session
+    from recon import fuse_session, poses_after_loop_closure, track_session
+    from recon.config import ReconConfig
+    from recon.evaluate import ate
+
+    s = Session.load(root)
+    cfg = ReconConfig()
+    gt = s.gt_T_wc()
+    tracks, tracker, timing = track_session(s, cfg)
+    t0 = time.perf_counter()
+    closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
+    timing["loop_closure"] = time.perf_counter() - t0
+    chain, _ = poses_after_loop_closure(tracks, tracker, ReconConfig(loop_closure=False))
+    poses = closed if cfg.loop_closure else chain
+    used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
+            for T, t in zip(poses, tracks)]
+    mesh, t_fuse = fuse_session(s, poses, used, cfg)
+    timing.update(t_fuse)
+    out = {"session": root.name, "frames": len(s), "size": f"{s.depth_camera.width_px}x{s.depth_camera.height_px}",
+           "tracked": sum(T is not None for T in poses), "fused": int(sum(used)), "loops": len(loops),
+           "relocalised": sum(t.relocalised is not None for t in tracks),
+           "degenerate": sum(t.degenerate for t in tracks),
+           "ate_chain_m": ate(chain, gt)[0], "ate_closed_m": ate(closed, gt)[0],
+           "ms_per_frame": {k: 1000 * v / len(s) for k, v in timing.items()}}
+    out["ms_per_frame"]["total"] = sum(out["ms_per_frame"].values())
+    if with_mesh:
+        out.update(mesh_chamfer(s, mesh, ate(poses, gt)[1]))
+    if not skip_open3d:
+        t0 = time.perf_counter()
+        out["ate_open3d_m"] = ate(open3d_odometry(s), gt)[0]
+        out["open3d_ms_per_frame"] = 1000 * (time.perf_counter() - t0) / len(s)
+    return out
+
+
+def fmt_mm(v) -> str:
+    return "-" if v is None else f"{v * 1000:.2f}"
+
+
+def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
+    from recon.config import ReconConfig
+
+    lc = ReconConfig().loop_closure
+    lines = ["Defaults of `ReconConfig` (loop closure " + ("on" if lc else "off") + " by default). "
+             "ATE: rigid alignment (Kabsch, no scale) of estimated to true camera positions, RMSE. "
+             "Open3D: `o3d.pipelines.odometry.compute_rgbd_odometry` with its defaults, frame to frame, "
+             "chained, on the same frames (colour registered to depth). Chamfer: fused mesh vs the true "
+             "object, point to surface both ways, object box + 1 cm above the table, truth side only where "
+             "a true camera sees it.\n",
+             "| session | size | frames tracked / fused | loops | reloc. | degen. | ATE chain mm | ATE loop-closed mm "
+             "| ATE Open3D mm | Open3D / ours | Chamfer mm (acc. / compl.) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ours = r["ate_closed_m"] if lc else r["ate_chain_m"]
+        o3 = r.get("ate_open3d_m")
+        ratio = "-" if o3 is None else f"{o3 / ours:.1f}x"
+        ch = "-" if "chamfer_m" not in r else (f"{r['chamfer_m'] * 1000:.2f} ({r['accuracy_m'] * 1000:.2f} / "
+                                               f"{r['completeness_m'] * 1000:.2f})")
+        lines.append(f"| {r['session']} | {r['size']} | {r['tracked']}/{r['frames']} / {r['fused']} | {r['loops']} "
+                     f"| {r['relocalised']} | {r['degenerate']} | {fmt_mm(r['ate_chain_m'])} | "
+                     f"{fmt_mm(r['ate_closed_m'])} | {fmt_mm(o3)} | {ratio} | {ch} |")
+    syn = [r for r in rows if "chamfer_m" in r]
+    if syn:
+        mean = lambda k: float(np.mean([r[k] for r in syn]))
+        lines += ["", f"Synthetic mean: ATE chain {mean('ate_chain_m') * 1000:.2f} mm, loop-closed "
+                      f"{mean('ate_closed_m') * 1000:.2f} mm (target <= 3 mm); Chamfer {mean('chamfer_m') * 1000:.2f} mm "
+                      f"(target <= 3 mm)."]
+        keys = list(syn[0]["ms_per_frame"])
+        lines += ["", "Milliseconds per frame at " + syn[0]["size"] + " (mean over the synthetic sessions; "
+                  "preprocess = read + crop + plane + downsample, icp = tracking incl. normals of keyframes and "
+                  "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read depth + colour and "
+                  "register colour, fusion = TSDF integration, mesh_extraction once per scan):", "",
+                  "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
+                  "| " + " | ".join(f"{np.mean([r['ms_per_frame'][k] for r in syn]):.1f}" for k in keys) + " |",
+                  "", "Target: total <= 250 ms per frame (4 FPS capture)."]
+        if "open3d_ms_per_frame" in syn[0]:
+            lines.append(f"Open3D RGB-D odometry alone: {np.mean([r['open3d_ms_per_frame'] for r in syn]):.0f} ms per frame.")
+    lines += ["", f"Peak memory of this process (all sessions in turn, rendering in subprocesses): {peak_mb:.0f} MB "
+                  "(target <= 2 GB for 120 frames). Wall time of the whole benchmark: " f"{wall_s / 60:.1f} min."]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="101,102,103,104,105", help="one seed per scene, in SCENES order")
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--skip-open3d", action="store_true")
+    ap.add_argument("--no-tote", action="store_true")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/gapart_bench_recon"))
+    ap.add_argument("--quick", action="store_true", help="first seed only, no Open3D baseline")
+    a = ap.parse_args()
+    seeds = [int(x) for x in a.seeds.split(",")][: 1 if a.quick else None]
+    skip = a.skip_open3d or a.quick
+    a.cache.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = []
+    for k, seed in enumerate(seeds):
+        root = synth_session(a.cache, SCENES[k % len(SCENES)], seed, a.frames)
+        rows.append(bench_session(root, skip, with_mesh=True))
+        print(rows[-1], flush=True)
+    if not a.no_tote:
+        rows.append(bench_session(tote_session(a.cache), skip, with_mesh=False))
+        print(rows[-1], flush=True)
+    wall = time.perf_counter() - t0
+    write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy",
+                 report(rows, wall, peak_rss_mb()), {"rows": rows, "wall_s": wall, "peak_rss_mb": peak_rss_mb()})
+
+
+if __name__ == "__main__":
+    main()
