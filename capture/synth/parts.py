@@ -188,7 +188,8 @@ def bail(half_span: float, height: float, family: str, rng) -> list:
     else:  # straight arms, a flat top
         pts = np.array([[-half_span, 0, 0], [-half_span, 0, height * 0.85], [-half_span * 0.85, 0, height],
                         [half_span * 0.85, 0, height], [half_span, 0, height * 0.85], [half_span, 0, 0]])
-    gl, gr = rng.uniform(0.08, 0.12), rng.uniform(0.009, 0.012)
+    gr = rng.uniform(0.009, 0.012)
+    gl = rng.uniform(0.05, 0.07) if family == "arc" else rng.uniform(0.08, 0.12)  # a short grip hugs an arc
     zt = pts[:, 2].max()
     grip = S.cylinder(gr, [-gl / 2, 0, zt - gr + r], [gl / 2, 0, zt - gr + r])
     return S.tube(pts, r) + [grip]

@@ -166,8 +166,8 @@ def table_texture(rng, size_m: tuple, texel_m: float = 0.001) -> np.ndarray:
         g = rng.normal(size=(max(2, int(cells * h / w)), cells)).astype(np.float32)
         noise += amp * cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC)
     yy = np.arange(h, dtype=np.float32)[:, None] * texel_m
-    grain = np.sin(2 * np.pi * (yy * rng.uniform(25, 45) + 0.25 * noise))  # streaks along x
-    shade = 1.0 + 0.10 * grain + 0.12 * noise
+    grain = np.sin(2 * np.pi * (yy * rng.uniform(25, 45) + 0.6 * noise))  # wavy streaks along x
+    shade = 1.0 + 0.06 * grain + 0.14 * noise
     base = np.array(rng.choice([(0.62, 0.45, 0.30), (0.75, 0.62, 0.45), (0.50, 0.36, 0.24)]), np.float32)
     return np.clip(shade[..., None] * base, 0, 1).astype(np.float32)
 
