@@ -318,6 +318,84 @@ def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/
 
 # ==== model ================================================================================
 
+@model_app.command("train")
+@user_errors
+def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoints, log)."),
+                data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Training set (.npz, `model data`)."),
+                config: Optional[Path] = typer.Option(None, help="JSON {\"model\": {...}, \"train\": {...}} overrides."),
+                steps: Optional[int] = typer.Option(None, help="Training steps (default: the config's)."),
+                device: str = typer.Option("cpu", help="cpu or cuda."),
+                resume: bool = typer.Option(False, help="Continue the run in --out from its last checkpoint."),
+                time_limit_min: Optional[float] = typer.Option(None, help="Stop (and save) after this many minutes.")):
+    """Train SAFAG (progress bar, periodic checkpoints, resumable; config saved beside the weights)."""
+    from tqdm import tqdm
+
+    from safag import train
+
+    cfg, tcfg = train.load_recipe(config, steps=steps)
+    bar = tqdm(total=tcfg.steps, desc="train", unit="step")
+
+    def progress(step, total, parts):
+        bar.n = step
+        bar.set_postfix(loss=f"{parts['loss']:.3f}", rot=f"{parts['rot']:.3f}", refresh=False)
+        bar.refresh()
+
+    try:
+        res = train.run(out, data, cfg, tcfg, device=device, resume=resume, progress=progress,
+                        time_limit_s=None if time_limit_min is None else 60 * time_limit_min)
+    finally:
+        bar.close()
+    typer.echo(f"{res['steps']} steps in {res['time_s'] / 60:.1f} min; weights: {res['checkpoint']}")
+
+
+
+@model_app.command("data")
+@user_errors
+def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder for the .npz sets."),
+               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen (default all)."),
+               per_class: Optional[int] = typer.Option(None, help="Override samples per class (default: the fixed sets')."),
+               n_points: int = typer.Option(1024, help="Points stored per sample.")):
+    """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches."""
+    from tqdm import tqdm
+
+    from safag.data import SETS, DataConfig, generate, save_npz
+
+    for name in sets or list(SETS):
+        if name not in SETS:
+            from core.errors import ToolkitError
+            raise ToolkitError(f"unknown set {name!r}; choose from {', '.join(SETS)}")
+        n, split, seed = SETS[name]
+        n = per_class or n
+        with tqdm(total=9 * n, desc=name, unit="sample") as bar:
+            d = generate(n, split, seed, DataConfig(n_points=n_points),
+                         progress=lambda k, tot: (setattr(bar, "n", k), bar.refresh()))
+        save_npz(out / f"{name}.npz", d)
+        typer.echo(f"{name}: {len(d['cls'])} samples -> {out / (name + '.npz')}")
+
+
+@model_app.command("test")
+@user_errors
+def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint (default: the bundled one)."),
+               split: str = typer.Option("seen", help="seen or unseen."),
+               data: Optional[Path] = typer.Option(None, help="Test set .npz (default runs/safag_data/test_SPLIT.npz)."),
+               json_out: Optional[Path] = typer.Option(None, "--json", help="Write the table as JSON here."),
+               baseline: bool = typer.Option(True, help="Also score the OBB baseline.")):
+    """Per-class table (both rotation protocols, translation, accuracies), axis error, throughput."""
+    from core.io import write_json_atomic
+    from safag import evaluate
+
+    res = evaluate.run(checkpoint, data, split, baseline=baseline)
+    typer.echo(evaluate.format_table(res["safag"], f"SAFAG, {split} split ({res['data']})"))
+    if baseline:
+        typer.echo("")
+        typer.echo(evaluate.format_table(res["obb_baseline"], "OBB baseline, same samples"))
+    tp = res["throughput"]
+    typer.echo("\nthroughput: " + ", ".join(f"{k.replace('_', ' ')}: {v['samples_per_s']:.1f} samples/s" for k, v in tp.items()))
+    if json_out:
+        table = {**res["safag"]["per_class"], "mean": res["safag"]["mean"]}
+        write_json_atomic(json_out, table)  # exactly the table: one row per class, plus "mean"
+        typer.echo(f"wrote {json_out}")
+
 
 # ==== eval, run, demo ======================================================================
 def _tqdm_progress(iterable, desc: str, total: int):

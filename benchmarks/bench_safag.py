@@ -1,0 +1,131 @@
+"""SAFAG benchmark: the bundled checkpoint against the OBB baseline on the synthetic seen/unseen test
+splits (per class + mean), inference throughput at batch 1 and 16, and the paper's ablations as
+short equal-budget training runs.
+
+    .venv/bin/python benchmarks/bench_safag.py                  # tables + throughput (~2-4 min)
+    .venv/bin/python benchmarks/bench_safag.py --ablations 150  # + ablations, 150 steps each
+    .venv/bin/python benchmarks/bench_safag.py --quick          # 10 samples per class, 1 s timing
+
+Needs the test sets (`python cli.py model data`). Results: benchmarks/results/safag.md/.json
+(ablations: safag_ablations.md/.json).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import peak_rss_mb, write_result  # noqa: E402
+
+ABLATIONS = [  # (name, model overrides, what the paper compares)
+    ("full (HyperS3, symmetry-aware, K=64, N_eq=36)", {}),
+    ("no symmetry-aware design (plain angle loss)", {"symmetry_aware": False}),
+    ("plain HS layer instead of HyperS3", {"layer": "hs"}),
+    ("K = 32", {"n_candidates": 32}),
+    ("K = 128", {"n_candidates": 128}),
+    ("N_eq = 18", {"n_eq": 18}),
+    ("N_eq = 72", {"n_eq": 72}),
+]
+# the small network the ablations train (equal budget each; the bundled model is larger)
+ABLATION_MODEL = {"n_points": 128, "widths": (32, 32, 64, 64, 128), "head_dim": 128, "support_num": 3}
+
+
+def _subset(data: dict, per_class: int) -> dict:
+    import numpy as np
+
+    idx = np.concatenate([np.nonzero(data["cls"] == c)[0][:per_class] for c in np.unique(data["cls"])])
+    return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
+
+
+def main_tables(per_class: int, seconds: float) -> tuple:
+    from core.gapart import CLASS_NAMES
+    from safag import evaluate
+    from safag.checkpoint import load_checkpoint
+    from safag.data import default_test_path, load_npz
+
+    model, ck = load_checkpoint()
+    md, out = [], {"checkpoint_meta": ck.get("meta", {}), "config": ck["config"]}
+    for split in ("seen", "unseen"):
+        data = _subset(load_npz(default_test_path(split)), per_class)
+        t0 = time.perf_counter()
+        T, axis = evaluate.predict_dataset(model, data)
+        res = evaluate.score(T, data, axis)
+        base = evaluate.score(evaluate.baseline_dataset(data), data)
+        out[split] = {"safag": res, "obb_baseline": base, "predict_s": time.perf_counter() - t0}
+        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint), {split} split"))
+        md.append(evaluate.format_table(base, f"OBB baseline (class rules), {split} split, same samples"))
+        beats = [c for c in res["per_class"] if res["per_class"][c]["rot_err_deg"] < base["per_class"][c]["rot_err_deg"]]
+        md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes "
+                  f"({', '.join(c for c in CLASS_NAMES if c not in beats) or 'all'} not).")
+    tp = evaluate.throughput(model, seconds=seconds)
+    out["throughput_cpu"] = tp
+    md.append("**Inference throughput (this CPU, 1 thread per process as trained; no GPU in this session)**\n\n"
+              "| batch | samples/s | ms per batch |\n|---|---|---|\n"
+              + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} |" for k, v in tp.items()))
+    return "\n\n".join(md), out
+
+
+def ablations(steps: int, per_class: int) -> tuple:
+    import torch
+
+    from safag import evaluate, train
+    from safag.checkpoint import load_checkpoint
+    from safag.config import SafagConfig, TrainConfig
+    from safag.data import DATA_DIR, default_test_path, load_npz
+
+    test = _subset(load_npz(default_test_path("seen")), per_class)
+    rows, data = [], {}
+    tcfg = TrainConfig(steps=steps, batch_size=16, warmup_axis_steps=max(1, steps // 8), ckpt_every=10 ** 9)
+    for name, over in ABLATIONS:
+        cfg = SafagConfig(**{**ABLATION_MODEL, **over})
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            train.run(Path(tmp) / "run", DATA_DIR / "train_seen.npz", cfg, tcfg)
+            secs = time.perf_counter() - t0
+            model, _ = load_checkpoint(Path(tmp) / "run" / "safag.pt")
+        T, axis = evaluate.predict_dataset(model, test)
+        m = evaluate.score(T, test, axis)["mean"]
+        rows.append(f"| {name} | {m['rot_err_deg']:.2f} | {m['rot_err_safag_deg']:.2f} | {m['trans_err_cm']:.2f} | "
+                    f"{100 * m['acc_10deg10cm']:.1f}% | {secs:.0f} |")
+        data[name] = {"override": over, "mean": m, "train_s": secs}
+        print(rows[-1], flush=True)
+    full = data[ABLATIONS[0][0]]["mean"]["rot_err_deg"]
+    plain = data[ABLATIONS[1][0]]["mean"]["rot_err_deg"]
+    md = (f"Equal budget: {steps} steps x batch 16 each, model {ABLATION_MODEL}, trained on train_seen, scored on "
+          f"{per_class} seen test samples per class.\n\n"
+          "| variant | rot (deg) | rot SAFAG (deg) | trans (cm) | 10deg10cm | train (s) |\n|---|---|---|---|---|---|\n"
+          + "\n".join(rows)
+          + f"\n\nSymmetry-aware design vs plain loss: mean rotation error {full:.2f} vs {plain:.2f} deg "
+          f"({100 * (full - plain) / plain:+.1f}%; the paper: -79.9% on seen).")
+    return md, {"steps": steps, "model": ABLATION_MODEL, "variants": data}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="10 samples per class, 1 s timing")
+    ap.add_argument("--ablations", type=int, default=0, help="steps per ablation run (0: skip)")
+    ap.add_argument("--ablation-test-per-class", type=int, default=20)
+    ap.add_argument("--skip-tables", action="store_true")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    if not args.skip_tables:
+        md, data = main_tables(10 if args.quick else 10 ** 6, 1.0 if args.quick else 5.0)
+        md += f"\n\nBenchmark runtime {time.perf_counter() - t0:.0f} s, peak RSS {peak_rss_mb():.0f} MB."
+        print(write_result("safag", "SAFAG part pose model (synthetic test splits)", md, data))
+    if args.ablations:
+        t1 = time.perf_counter()
+        md, data = ablations(args.ablations, args.ablation_test_per_class)
+        md += f"\n\nAblation runtime {time.perf_counter() - t1:.0f} s."
+        print(write_result("safag_ablations", "SAFAG ablations (short equal-budget runs)", md, data))
+
+
+if __name__ == "__main__":
+    main()

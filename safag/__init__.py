@@ -1,0 +1,68 @@
+"""SAFAG: part-level 6D pose from one segmented partial point cloud and its GAPart class
+("Generalizable and Actionable Parts Pose Estimation with Symmetry Annotation-Free Learning
+Strategy", ICML 2026). See docs/model.md and safag/MODEL_CARD.md.
+
+    model = safag.load_model()                       # the bundled checkpoint
+    T_cp = safag.predict(model, points_c, "hinge_knob")   # (4, 4), part -> camera
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from core.errors import ShapeError, ToolkitError
+from core.gapart import get_class
+
+__all__ = ["load_model", "predict", "predict_batch", "DEFAULT_CHECKPOINT"]
+
+from .checkpoint import DEFAULT_CHECKPOINT  # noqa: E402
+
+
+def load_model(checkpoint=None, device: str = "cpu"):
+    """The SAFAG model in eval mode (``checkpoint`` None: safag/checkpoints/safag_default.pt)."""
+    import torch
+
+    from .checkpoint import load_checkpoint
+
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ToolkitError("device 'cuda' requested but no CUDA device is available; use device='cpu'")
+    model, _ = load_checkpoint(checkpoint, device)
+    return model
+
+
+def _prepare(points_c, n_points: int, seed: int) -> np.ndarray:
+    p = np.asarray(points_c, dtype=np.float32)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError(f"points must be (N, 3) camera-frame metres, got {p.shape}")
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) < 16:
+        raise ShapeError(f"need at least 16 finite part points, got {len(p)}")
+    rng = np.random.default_rng(seed)  # fixed: the same input always gives the same pose
+    return p[rng.choice(len(p), n_points, replace=len(p) < n_points)]
+
+
+def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) -> np.ndarray:
+    """Poses T_cp (B, 4, 4) float64 for B segmented parts: points (N_i, 3) in the camera frame, metres
+    (any N_i >= 16: sampled/repeated to the model's n_points), classes by GAPart name or id."""
+    import torch
+
+    if len(list_of_points) != len(list_of_classes):
+        raise ShapeError(f"{len(list_of_points)} point sets but {len(list_of_classes)} classes")
+    if len(list_of_points) == 0:
+        return np.zeros((0, 4, 4))
+    n = model.cfg.n_points
+    pts = np.stack([_prepare(p, n, i) for i, p in enumerate(list_of_points)])
+    cls = np.array([get_class(c).id - 1 for c in list_of_classes], np.int64)
+    device = next(model.parameters()).device
+    out = np.tile(np.eye(4), (len(pts), 1, 1))
+    model.eval()
+    with torch.no_grad():
+        for s in range(0, len(pts), batch_size):
+            o = model(torch.as_tensor(pts[s:s + batch_size], device=device), torch.as_tensor(cls[s:s + batch_size], device=device))
+            out[s:s + batch_size, :3, :3] = o["R_cp"].double().cpu().numpy()
+            out[s:s + batch_size, :3, 3] = o["t_cp"].double().cpu().numpy()
+    return out
+
+
+def predict(model, points_c, class_name) -> np.ndarray:
+    """Pose T_cp (4, 4) float64 of one segmented part (points (N, 3), camera frame, metres)."""
+    return predict_batch(model, [points_c], [class_name])[0]

@@ -1,0 +1,60 @@
+"""SAFAG checkpoints: one torch file holding the architecture config, the weights and metadata.
+
+``{"format": "safag-checkpoint", "version": 1, "config": {...SafagConfig...}, "state_dict": {...},
+"meta": {...}}``; training checkpoints also carry the optimiser state and step (``train``).
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import torch
+
+from core.config import load_config
+from core.errors import ToolkitError
+from core.io import write_bytes_atomic
+
+from .config import SafagConfig
+
+FORMAT = "safag-checkpoint"
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "safag_default.pt"
+
+
+def save_checkpoint(path, model, meta: dict | None = None, train_state: dict | None = None, half: bool = False) -> None:
+    """Write atomically (an interrupted save leaves the previous file)."""
+    from core.config import config_dict
+
+    sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu() for k, v in model.state_dict().items()}
+    obj = {"format": FORMAT, "version": 1, "config": config_dict(model.cfg), "state_dict": sd, "meta": meta or {}}
+    if train_state is not None:
+        obj["train"] = train_state
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def read_checkpoint(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ToolkitError(f"{path}: checkpoint not found (train one with `python cli.py model train`)")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ToolkitError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e}); re-train or restore it") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise ToolkitError(f"{path}: not a SAFAG checkpoint (format {obj.get('format') if isinstance(obj, dict) else '?'!r})")
+    return obj
+
+
+def load_checkpoint(path=None, device: str = "cpu"):
+    """(model in eval mode on ``device``, checkpoint dict)."""
+    from .net import SAFAG
+
+    obj = read_checkpoint(path or DEFAULT_CHECKPOINT)
+    cfg = SafagConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in obj["config"].items()})
+    model = SAFAG(cfg)
+    try:
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()})
+    except RuntimeError as e:
+        raise ToolkitError(f"{path}: weights do not match its config ({str(e)[:200]})") from None
+    return model.to(device).eval(), obj

@@ -1,0 +1,45 @@
+"""SAFAG settings: the architecture (paper values are the defaults) and the training recipe."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SafagConfig:
+    """Network and loss settings. Defaults are the paper's (3D-GCN/HS-Pose widths, K=64, N_eq=36,
+    beta=10, N=1024 points); the bundled checkpoint's own values are saved inside it."""
+    n_points: int = 1024                     # input points per part (sampled/padded to this)
+    widths: tuple = (128, 128, 256, 256, 512)  # surface layer, HS, [pool], HS, HS, [pool], HS
+    n_neighbors: int = 10                    # M, neighbours per point in every graph layer
+    support_num: int = 7                     # 3D-GCN support directions per kernel
+    pool_rate: int = 4                       # points kept 1 in pool_rate at each pool
+    layer: str = "hypers3"                   # "hypers3" (the paper) or "hs" (plain HS-Pose layer)
+    power_iters: int = 8                     # power-iteration steps for the local principal direction
+    head_dim: int = 512                      # point-feature (global) width
+    n_candidates: int = 64                   # K rotation candidates
+    noise_dim: int = 32                      # noise vector length per candidate
+    n_eq: int = 36                           # N_eq equivalent poses about a predicted axis
+    beta: float = 10.0                       # soft-minimum sharpness
+    symmetry_aware: bool = True              # False: the plain-angle ablation for every class
+    pca_canonical: bool = True               # rotate the input into its PCA frame first (docs/model.md)
+    chamfer_tau: float = 0.05                # mirror-consistency score scale (normalised units)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training recipe. The bundled checkpoint's values are in its model card."""
+    steps: int = 2000
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_axis_steps: int = 300             # axis classes: try x, y, z and keep the best this long
+    w_trans: float = 1.0
+    w_wta: float = 1.0                       # min-over-candidates loss (keeps K hypotheses alive)
+    w_score: float = 0.1                     # candidate-score cross-entropy towards the best one
+    w_expect: float = 1.0                    # score-weighted expected candidate loss (trains the scores)
+    w_div: float = 0.05                      # candidate diversity
+    w_chamfer: float = 0.1                   # mirror-plane Chamfer term
+    ckpt_every: int = 100
+    log_every: int = 10
+    seed: int = 0
+    threads: int = 1                         # 1: on a shared 2-core machine 2 threads ran 7-10x slower

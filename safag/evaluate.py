@@ -1,0 +1,118 @@
+"""Testing SAFAG the way the paper does: a per-class table (rotation error under both protocols of
+CONVENTIONS.md, translation error, accuracy at 5deg2cm .. 10deg10cm), the learned symmetry axis'
+error for axis classes, and inference throughput; the OBB baseline scored on the same samples.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from core.gapart import AXIS, CLASS_NAMES, CLASSES
+from core.pose_errors import THRESHOLD_KEYS, pose_errors, summarize
+
+from .baseline import obb_pose
+
+TABLE_KEYS = ("rot_err_deg", "rot_err_safag_deg", "trans_err_cm", *THRESHOLD_KEYS)
+
+
+def predict_dataset(model, data: dict, batch_size: int = 32) -> tuple:
+    """(T_cp (S, 4, 4), learned axis (S, 3) in the part frame, unit) for a dataset dict."""
+    import torch
+
+    pts = data["points"]
+    n = model.cfg.n_points
+    if pts.shape[1] != n:  # the stored samples hold more points: a fixed subset
+        sel = np.random.default_rng(0).choice(pts.shape[1], n, replace=pts.shape[1] < n)
+        pts = pts[:, sel]
+    T = np.tile(np.eye(4), (len(pts), 1, 1))
+    axis = np.zeros((len(pts), 3))
+    model.eval()
+    with torch.no_grad():
+        for s in range(0, len(pts), batch_size):
+            o = model(torch.as_tensor(pts[s:s + batch_size], dtype=torch.float32),
+                      torch.as_tensor(data["cls"][s:s + batch_size], dtype=torch.int64))
+            T[s:s + batch_size, :3, :3] = o["R_cp"].double().numpy()
+            T[s:s + batch_size, :3, 3] = o["t_cp"].double().numpy()
+            a = o["axis_pi"].double().numpy()
+            axis[s:s + batch_size] = a / np.linalg.norm(a, axis=1, keepdims=True)
+    return T, axis
+
+
+def baseline_dataset(data: dict) -> np.ndarray:
+    return np.stack([obb_pose(p, CLASS_NAMES[c]) for p, c in zip(data["points"], data["cls"])])
+
+
+def score(T_pred: np.ndarray, data: dict, axis=None) -> dict:
+    """The table: {"per_class": {class: row}, "mean": row}, rows holding TABLE_KEYS (+ n,
+    medians, and axis_err_deg for axis classes when ``axis`` is given). "mean" averages the classes
+    (each class counts once, as the paper's mean row)."""
+    per = {}
+    for k, c in enumerate(CLASSES):
+        sel = np.nonzero(data["cls"] == k)[0]
+        if len(sel) == 0:
+            continue
+        row = summarize([pose_errors(T_pred[i], data["T_cp"][i], c) for i in sel])
+        if axis is not None and c.symmetry_type == AXIS:
+            e = c.symmetry_axis
+            row["axis_err_deg"] = float(np.degrees(np.arccos(np.clip(np.abs(axis[sel] @ e), 0, 1))).mean())
+        per[c.name] = row
+    mean = {k: float(np.mean([r[k] for r in per.values()])) for k in TABLE_KEYS}
+    ax = [r["axis_err_deg"] for r in per.values() if "axis_err_deg" in r]
+    if ax:
+        mean["axis_err_deg"] = float(np.mean(ax))
+    mean["n"] = int(sum(r["n"] for r in per.values()))
+    return {"per_class": per, "mean": mean}
+
+
+def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds: float = 3.0) -> dict:
+    """Inference samples per second at each batch size (random part-sized clouds, warm start)."""
+    import torch
+
+    n = n_points or model.cfg.n_points
+    out = {}
+    model.eval()
+    rng = np.random.default_rng(0)
+    for b in batch_sizes:
+        pts = torch.as_tensor(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6], dtype=torch.float32)
+        cls = torch.as_tensor(rng.integers(0, len(CLASSES), b))
+        with torch.no_grad():
+            model(pts, cls)
+            t0, k = time.perf_counter(), 0
+            while time.perf_counter() - t0 < seconds or k < 2:
+                model(pts, cls)
+                k += 1
+        dt = (time.perf_counter() - t0) / k
+        out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt}
+    return out
+
+
+def format_table(res: dict, title: str = "") -> str:
+    """A markdown table of a ``score`` result."""
+    head = ["class", "n", "rot (deg)", "rot SAFAG (deg)", "trans (cm)", "5deg2cm", "5deg5cm", "10deg5cm", "10deg10cm", "axis (deg)"]
+    lines = ([f"**{title}**", ""] if title else []) + ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = list(res["per_class"].items()) + [("**mean**", res["mean"])]
+    for name, r in rows:
+        ax = f"{r['axis_err_deg']:.1f}" if "axis_err_deg" in r else ""
+        lines.append(f"| {name} | {r['n']} | {r['rot_err_deg']:.2f} | {r['rot_err_safag_deg']:.2f} | {r['trans_err_cm']:.2f} | "
+                     + " | ".join(f"{100 * r[k]:.1f}%" for k in THRESHOLD_KEYS) + f" | {ax} |")
+    return "\n".join(lines)
+
+
+def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = True, speed: bool = True) -> dict:
+    """Load the checkpoint and the split's test set; score SAFAG (and the OBB baseline)."""
+    from .checkpoint import load_checkpoint
+    from .data import default_test_path, load_npz
+
+    path = data_path or default_test_path(split)  # a bad split fails before anything loads
+    data = load_npz(path)
+    model, ck = load_checkpoint(checkpoint)
+    t0 = time.perf_counter()
+    T, axis = predict_dataset(model, data)
+    res = {"split": split, "data": str(path), "checkpoint": str(checkpoint or "bundled"),
+           "safag": score(T, data, axis), "predict_s": time.perf_counter() - t0, "meta": ck.get("meta", {})}
+    if baseline:
+        res["obb_baseline"] = score(baseline_dataset(data), data)
+    if speed:
+        res["throughput"] = throughput(model)
+    return res

@@ -1,0 +1,171 @@
+"""SAFAG's annotation-free symmetry losses. Only the class's symmetry type (none / axis / mirror)
+is given; never its axis or planes.
+
+Distances are d(R_a, R_b) = (1 - cos angle) / 2 in [0, 1]. The soft minimum over a set of
+equivalent truths {R_gt Q_e} with weights m_e is S = -1/beta log sum_e m_e exp(-beta d_e).
+
+Decision (the paper leaves it open): each symmetric loss is S(R_pred) - S(R_gt), the soft minimum
+measured relative to its value at the truth. For the N_eq rotations about an axis the multiset of
+distances from any equivalent pose is the same (a cyclic group), so the loss is exactly 0 at every
+one of the N_eq equivalent poses (and ~0 for any rotation about the axis, the continuous symmetry),
+and positive away from them; the plain soft minimum would carry a constant negative bias that
+depends on beta and N_eq. For mirror classes the weights m_e are the plane-pair scores, so an
+equivalent pose costs -1/beta log m_e: zero exactly when that plane pair is a perfect mirror pair.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from .geometry import axis_angle_R, rot_dist
+
+AXES = torch.eye(3)
+
+
+def soft_min(d: torch.Tensor, beta: float, log_w: torch.Tensor | None = None) -> torch.Tensor:
+    """-1/beta log sum_e w_e exp(-beta d_e) over the last dimension."""
+    z = -beta * d if log_w is None else -beta * d + log_w
+    return -torch.logsumexp(z, dim=-1) / beta
+
+
+def axis_equivalents(n_p: torch.Tensor, n_eq: int) -> torch.Tensor:
+    """Rotations 2 pi k / n_eq about part-frame axes n_p (B, 3) -> (B, n_eq, 3, 3)."""
+    ang = torch.arange(n_eq, dtype=n_p.dtype) * (2 * math.pi / n_eq)
+    return axis_angle_R(n_p[:, None].expand(-1, n_eq, -1), ang[None].expand(n_p.shape[0], -1))
+
+
+def _rel_dists(R_pred: torch.Tensor, R_eq: torch.Tensor) -> torch.Tensor:
+    """R_pred (B, [K,] 3, 3) against R_eq (B, E, 3, 3) -> (B, [K,] E)."""
+    if R_pred.dim() == 4:
+        return rot_dist(R_pred[:, :, None], R_eq[:, None])
+    return rot_dist(R_pred[:, None], R_eq)
+
+
+def axis_loss(R_pred, R_gt, n_p, n_eq: int = 36, beta: float = 10.0) -> torch.Tensor:
+    """Axis classes. R_pred (B,[K,]3,3), R_gt (B,3,3), n_p (B,3) the predicted axis in the part
+    frame. Returns (B,[K])."""
+    R_eq = R_gt[:, None] @ axis_equivalents(n_p, n_eq)
+    ref = soft_min(rot_dist(R_gt[:, None], R_eq), beta)  # constant: depends only on the angles
+    s = soft_min(_rel_dists(R_pred, R_eq), beta)
+    return s - (ref[:, None] if s.dim() == 2 else ref)
+
+
+def mirror_axes(n1: torch.Tensor, n2: torch.Tensor) -> torch.Tensor:
+    """Plane normals n1, n2 (B,3) (orthonormal) and n3 = n1 x n2 -> (B, 3, 3), columns n1 n2 n3.
+    The two reflections in a pair of orthogonal planes compose to a rotation by pi about the
+    third normal: pair (n2, n3) -> axis n1, (n1, n3) -> n2, (n1, n2) -> n3."""
+    return torch.stack([n1, n2, torch.cross(n1, n2, dim=-1)], dim=-1)
+
+
+def mirror_loss(R_pred, R_gt, normals, pair_scores, beta: float = 10.0) -> torch.Tensor:
+    """Mirror classes. normals (B,3,3) columns n1 n2 n3 (part frame); pair_scores (B,3) in (0, 1]:
+    the score of the plane pair whose composition rotates about column k. Equivalents: identity
+    (weight 1) and pi about each n_k (weight pair_scores[:, k]). Returns (B,[K])."""
+    B = R_gt.shape[0]
+    Q = torch.cat([torch.eye(3, dtype=R_gt.dtype).expand(B, 1, 3, 3),
+                   axis_angle_R(normals.transpose(1, 2), torch.full((B, 3), math.pi, dtype=R_gt.dtype))], 1)
+    R_eq = R_gt[:, None] @ Q
+    log_w = torch.cat([torch.zeros(B, 1, dtype=R_gt.dtype), torch.log(pair_scores.clamp(min=1e-6))], 1)
+    ref = soft_min(rot_dist(R_gt[:, None], R_eq), beta, log_w)
+    d = _rel_dists(R_pred, R_eq)
+    s = soft_min(d, beta, log_w[:, None] if d.dim() == 3 else log_w)
+    return s - (ref[:, None] if s.dim() == 2 else ref)
+
+
+def plain_loss(R_pred, R_gt) -> torch.Tensor:
+    """Asymmetric classes (and the no-symmetry ablation): the plain distance. (B,[K])."""
+    return rot_dist(R_pred, R_gt[:, None] if R_pred.dim() == 4 else R_gt)
+
+
+def mirror_chamfer(pts_p: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    """Bidirectional Chamfer between part-frame points (B,N,3) and their reflections in the planes
+    through the origin with normals (B,3,P) -> (B,P) mean nearest distance (points' units)."""
+    out = []
+    for k in range(normals.shape[-1]):
+        n = normals[:, :, k]
+        refl = pts_p - 2 * (pts_p @ n[..., None]) * n[:, None]
+        d = torch.cdist(pts_p, refl)
+        out.append(0.5 * (d.min(2).values.mean(1) + d.min(1).values.mean(1)))
+    return torch.stack(out, dim=-1)
+
+
+def pair_scores_from_chamfer(ch: torch.Tensor, tau: float) -> torch.Tensor:
+    """Plane scores exp(-chamfer / tau) (B,3) -> pair scores for the rotation about each normal:
+    the product of the other two planes' scores."""
+    s = torch.exp(-ch / tau)
+    return torch.stack([s[:, 1] * s[:, 2], s[:, 0] * s[:, 2], s[:, 0] * s[:, 1]], dim=-1)
+
+
+def warmup_best_axis(R_pred, R_gt, cfg) -> torch.Tensor:
+    """Warm-up for axis classes: try x, y and z as the axis and keep the best. (B,) index."""
+    B = R_gt.shape[0]
+    per_axis = torch.stack([axis_loss(R_pred, R_gt, AXES[k].to(R_gt.dtype).expand(B, 3), cfg.n_eq, cfg.beta)
+                            for k in range(3)], dim=-1)
+    return per_axis.argmin(-1)
+
+
+def symmetric_rotation_loss(R_pred, R_gt, sym, axis_n, normals, pair_scores, cfg) -> torch.Tensor:
+    """Rotation loss by symmetry type ``sym`` (B,) (0 none, 1 axis, 2 mirror): R_pred (B,3,3) or
+    candidates (B,K,3,3); axis_n (B,3) the axis used for axis classes (learned, or the warm-up's
+    pick); normals (B,3,3) and pair_scores (B,3) for mirror classes. -> (B,) or (B,K)."""
+    plain = plain_loss(R_pred, R_gt)
+    if not cfg.symmetry_aware:
+        return plain
+    ax = axis_loss(R_pred, R_gt, axis_n, cfg.n_eq, cfg.beta)
+    mi = mirror_loss(R_pred, R_gt, normals, pair_scores, cfg.beta)
+    s = sym.view(-1, *([1] * (plain.dim() - 1)))
+    return torch.where(s == 1, ax, torch.where(s == 2, mi, plain))
+
+
+def diversity_loss(q: torch.Tensor) -> torch.Tensor:
+    """Mean squared cosine between distinct candidates (B,K,4): 1/4 when spread uniformly on S3,
+    1 when collapsed onto one."""
+    K = q.shape[1]
+    c2 = (q @ q.transpose(1, 2)) ** 2
+    return (c2.sum((1, 2)) - K) / (K * (K - 1))
+
+
+def translation_loss(t_pred, t_gt, scale) -> torch.Tensor:
+    """Smooth L1 in the input's normalised units (scale = the points' RMS radius). (B,)"""
+    return F.smooth_l1_loss(t_pred / scale[:, None], t_gt / scale[:, None], reduction="none", beta=0.05).sum(-1)
+
+
+def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int) -> tuple:
+    """The training objective. pts_c (B,N,3), R_gt (B,3,3), t_gt (B,3), cls_idx (B,).
+    Returns (scalar loss, dict of float parts for the log)."""
+    from .net import CLASS_SYM
+
+    sym = CLASS_SYM.to(cls_idx.device)[cls_idx]
+    B = R_gt.shape[0]
+    scale = out["scale"]
+    # mirror-consistency of the points in the (given) true part frame, normalised units
+    sub = pts_c[:, :: max(1, pts_c.shape[1] // 256)]
+    pts_p = (sub - t_gt[:, None]) @ R_gt / scale[:, None, None]
+    normals = mirror_axes(out["n1"], out["n2"])
+    ch = mirror_chamfer(pts_p, normals)
+    pairs = pair_scores_from_chamfer(ch, cfg.chamfer_tau)
+    warm = cfg.symmetry_aware and step < tcfg.warmup_axis_steps
+    if warm:
+        best_axis = warmup_best_axis(out["R_cp"].detach(), R_gt, cfg)
+        axis_n = AXES.to(R_gt.dtype)[best_axis]
+    else:
+        axis_n = out["axis_pi"]
+    l_rot = symmetric_rotation_loss(out["R_cp"], R_gt, sym, axis_n, normals, pairs, cfg)
+    l_cand = symmetric_rotation_loss(out["R_cand"], R_gt, sym, axis_n, normals, pairs, cfg)
+    l_wta, best = l_cand.min(dim=1)
+    l_score = F.cross_entropy(out["scores"], best.detach())
+    l_expect = (out["weights"] * l_cand.detach()).sum(1)  # the scores learn which candidates are good
+    l_div = diversity_loss(out["q_raw"]).mean()
+    l_t = translation_loss(out["t_cp"], t_gt, scale)
+    is_axis, is_mirror = (sym == 1).float(), (sym == 2).float()
+    l_axis = (F.cross_entropy(out["axis_logits"], best_axis, reduction="none") * is_axis).sum() / is_axis.sum().clamp(min=1) \
+        if warm else torch.zeros(())
+    l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / is_mirror.sum().clamp(min=1) if cfg.symmetry_aware else torch.zeros(())
+    loss = (l_rot.mean() + tcfg.w_wta * l_wta.mean() + tcfg.w_score * l_score + tcfg.w_expect * l_expect.mean()
+            + tcfg.w_div * l_div
+            + tcfg.w_trans * l_t.mean() + l_axis + tcfg.w_chamfer * l_ch)
+    parts = {k: float(v.detach().mean()) for k, v in (("loss", loss), ("rot", l_rot), ("wta", l_wta), ("score", l_score), ("expect", l_expect),
+                                                     ("div", l_div), ("trans", l_t), ("axis", l_axis), ("chamfer", l_ch))}
+    return loss, parts

@@ -1,0 +1,140 @@
+"""Training: ``run(out_dir, ...)`` trains SAFAG on a dataset cache, resumable.
+
+OUT/config.json       resolved SafagConfig + TrainConfig + data path (written before step 1)
+OUT/last.pt           training checkpoint (weights, optimiser, step, RNG), every ckpt_every steps
+OUT/safag.pt          final weights + config (what `model test` and safag.load_model read)
+OUT/train_log.jsonl   one line per log_every steps: step, time, loss parts
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from core.config import config_dict
+from core.errors import ToolkitError
+from core.io import write_json_atomic, write_text_atomic
+
+from .checkpoint import read_checkpoint, save_checkpoint
+from .config import SafagConfig, TrainConfig
+from .data import load_npz
+from .losses import total_loss
+from .net import SAFAG
+
+
+def batch_tensors(data: dict, idx: np.ndarray, n_points: int, rng: np.random.Generator, device="cpu"):
+    """Points (B, n_points, 3) (a random subset of each stored sample), R (B,3,3), t (B,3), cls (B,)."""
+    pts = data["points"][idx]
+    sel = np.stack([rng.choice(pts.shape[1], n_points, replace=pts.shape[1] < n_points) for _ in idx])
+    pts = np.take_along_axis(pts, sel[..., None], axis=1)
+    T = data["T_cp"][idx]
+    f = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=device)
+    return f(pts), f(T[:, :3, :3]), f(T[:, :3, 3]), f(data["cls"][idx], torch.int64)
+
+
+def _lr(step: int, tcfg: TrainConfig) -> float:
+    warm = min(1.0, (step + 1) / 50)  # short linear warm-up, then cosine to 5%
+    return float(tcfg.lr * warm * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(step, tcfg.steps) / tcfg.steps))))
+
+
+def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig = TrainConfig(),
+        device: str = "cpu", resume: bool = False, progress=None, time_limit_s: float | None = None) -> dict:
+    """Train for ``tcfg.steps`` steps (continuing from OUT/last.pt when ``resume``).
+
+    ``progress(step, total, parts)`` is called after every step. Stops early (after saving) when
+    ``time_limit_s`` has passed. Returns a summary dict."""
+    out = Path(out_dir)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ToolkitError("--device cuda: no CUDA device is available here; use --device cpu")
+    torch.set_num_threads(tcfg.threads)
+    data = load_npz(data_path)
+    last = out / "last.pt"
+    if resume:
+        ck = read_checkpoint(last)
+        saved = json.loads((out / "config.json").read_text())
+        cfg = SafagConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["model"].items()})
+        tcfg = TrainConfig(**{**saved["train"], "steps": tcfg.steps})
+    elif last.exists():
+        raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
+                                            "data": str(data_path), "n_samples": int(len(data["cls"]))})
+    torch.manual_seed(tcfg.seed)
+    model = SAFAG(cfg).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    step, elapsed0 = 0, 0.0
+    rng = np.random.default_rng(tcfg.seed)
+    if resume:
+        model.load_state_dict(ck["state_dict"])
+        opt.load_state_dict(ck["train"]["optimizer"])
+        step, elapsed0 = int(ck["train"]["step"]), float(ck["train"]["elapsed_s"])
+        rng.bit_generator.state = json.loads(ck["train"]["np_rng"])
+        torch.set_rng_state(ck["train"]["torch_rng"])
+    model.train()
+    t0 = time.time()
+    log = open(out / "train_log.jsonl", "a")
+
+    def save_train():
+        state = {"optimizer": opt.state_dict(), "step": step, "elapsed_s": elapsed0 + time.time() - t0,
+                 "np_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state()}
+        save_checkpoint(last, model, train_state=state)
+
+    parts = {}
+    try:
+        while step < tcfg.steps:
+            for g in opt.param_groups:
+                g["lr"] = _lr(step, tcfg)
+            idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False)
+            pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device)
+            outp = model(pts, cls)
+            loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step)
+            if not torch.isfinite(loss):
+                raise ToolkitError(f"training diverged at step {step} (loss {float(loss)}); lower --lr or resume from {last}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            step += 1
+            if step % tcfg.log_every == 0 or step == tcfg.steps:
+                log.write(json.dumps({"step": step, "time_s": round(elapsed0 + time.time() - t0, 1), **parts}) + "\n")
+                log.flush()
+            if step % tcfg.ckpt_every == 0:
+                save_train()
+            if progress:
+                progress(step, tcfg.steps, parts)
+            if time_limit_s is not None and time.time() - t0 > time_limit_s:
+                break
+    except KeyboardInterrupt:
+        save_train()  # an interrupted run resumes from here
+        raise
+    finally:
+        log.close()
+    save_train()
+    elapsed = elapsed0 + time.time() - t0
+    meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
+    save_checkpoint(out / "safag.pt", model, meta=meta)
+    write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
+    return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
+
+
+def load_recipe(path=None, **train_overrides) -> tuple:
+    """(SafagConfig, TrainConfig) from a JSON file ``{"model": {...}, "train": {...}}`` (either part
+    optional; unknown keys are an error naming the file), then ``train_overrides`` (None = keep)."""
+    from core.config import load_config
+    from core.io import read_json
+
+    spec = read_json(path, "training config") if path is not None else {}
+    if not isinstance(spec, dict) or set(spec) - {"model", "train"}:
+        raise ToolkitError(f"{path}: a training config holds {{\"model\": {{...}}, \"train\": {{...}}}}")
+    try:
+        cfg = load_config(SafagConfig, None, **spec.get("model", {}))
+        tcfg = load_config(TrainConfig, None, **{**spec.get("train", {}),
+                                                  **{k: v for k, v in train_overrides.items() if v is not None}})
+    except ToolkitError as e:
+        raise ToolkitError(f"{path}: {e}") from None
+    if cfg.layer not in ("hypers3", "hs"):
+        raise ToolkitError(f"{path}: model.layer must be 'hypers3' or 'hs', got {cfg.layer!r}")
+    return cfg, tcfg
