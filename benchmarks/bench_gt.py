@@ -121,10 +121,8 @@ def perturbed_residuals(root: Path, T_wo: np.ndarray, centre_o: np.ndarray, rng)
     return out
 
 
-def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: float) -> dict:
-    import trimesh
-
-    import gt_tools
+def prepare_session(scene: str, seed: int, work: Path, frames: int | None, scale: float) -> tuple[Path, dict]:
+    """capture synth + recon into work/SCENE_SEED unless already there (then no times)."""
     import recon
     from capture import synth
     from capture.synth.render import SynthConfig
@@ -138,6 +136,15 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
         t = time.perf_counter()
         recon.run(root)
         times["recon_s"] = time.perf_counter() - t
+    return root, times
+
+
+def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: float) -> dict:
+    import trimesh
+
+    import gt_tools
+
+    root, times = prepare_session(scene, seed, work, frames, scale)
     s = Session.load(root)
     gt = s.ground_truth
     ref_path = root / "reference" / "object.ply"
@@ -275,8 +282,17 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=0.5, help="synth resolution scale")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--work", type=Path, default=Path("/tmp/gt_bench"), help="sessions are kept here and reused")
+    ap.add_argument("--seed-list", default=None, help="comma-separated seeds (overrides --quick/--seeds)")
+    ap.add_argument("--prepare", action="store_true", help="only capture + recon the sessions (for a later run)")
     args = ap.parse_args()
     seeds = SEEDS[:1] if args.quick else SEEDS[:args.seeds]
+    if args.seed_list:
+        seeds = tuple(int(x) for x in args.seed_list.split(","))
+    if args.prepare:
+        for seed in seeds:
+            for scene in args.scenes.split(","):
+                prepare_session(scene, seed, args.work, args.frames, args.scale)
+        return
     recs = []
     for seed in seeds:
         for scene in args.scenes.split(","):

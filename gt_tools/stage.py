@@ -17,8 +17,8 @@ from core.session import Session
 from . import labels as L
 from . import localize, parts, picks as P, register
 from .config import LabelConfig, ObjectConfig, PartConfig
-from .stage_io import (check_name, frame_positions, load_mesh, load_object, load_trajectory, rel_or_abs,
-                       resolve)
+from .stage_io import (check_name, frame_positions, load_mesh, load_object, load_trajectory, rel_or_abs, resolve,
+                       unfused_indices)
 
 PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (or write the JSON by hand, "
               "docs/gt.md) and re-run with --picks PICKS.json")
@@ -33,7 +33,8 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
     mesh = load_mesh(reference, "reference mesh")
     pairs = P.load_picks(picks_path) if picks_path is not None else None  # fail fast, before the heavy work
     pos = frame_positions(s)
-    tracked = [i for i in sorted(traj) if traj[i] is not None and i in pos][::cfg.frame_stride]
+    skip = unfused_indices(s)
+    tracked = [i for i in sorted(traj) if traj[i] is not None and i in pos and i not in skip][::cfg.frame_stride]
     if not tracked:
         raise ToolkitError(f"{s.recon_dir / 'trajectory.json'}: no tracked frame matches session.json's frames")
     cam = s.depth_camera

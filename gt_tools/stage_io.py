@@ -44,6 +44,12 @@ def load_trajectory(session) -> dict[int, np.ndarray | None]:
     return out
 
 
+def unfused_indices(session) -> set[int]:
+    """Frames recon tracked but chose not to fuse (doubtful poses): not used to localise the object."""
+    d = read_json(session.recon_dir / "trajectory.json", "trajectory")
+    return {int(f["index"]) for f in d["frames"] if f.get("used_for_fusion") is False}
+
+
 def frame_positions(session) -> dict[int, int]:
     """Frame index -> position in session.json's frames list."""
     return {int(f["index"]): i for i, f in enumerate(session.frames)}
