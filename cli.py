@@ -463,12 +463,17 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
             checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
             force: bool = typer.Option(False, help="Redo every stage even if its outputs are current"),
             recon_config: Optional[Path] = typer.Option(None, help="JSON of ReconConfig settings"),
+            object_config: Optional[Path] = typer.Option(None, help="JSON of gt ObjectConfig settings"),
+            part_config: Optional[Path] = typer.Option(None, help="JSON of gt PartConfig settings"),
+            labels_config: Optional[Path] = typer.Option(None, help="JSON of gt LabelConfig settings"),
             eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings")):
     """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current."""
     from eval import pipeline
 
     specs = [pipeline.parse_part(p, session) for p in part]
-    configs = {"recon": _stage_config("recon", recon_config), "eval": _stage_config("eval", eval_config)}
+    files = {"recon": recon_config, "object": object_config, "part": part_config, "labels": labels_config,
+             "eval": eval_config}
+    configs = {name: _stage_config(name, path) for name, path in files.items()}
     stages = pipeline.run(session, reference, specs, picks=picks, checkpoint=checkpoint, configs=configs, force=force,
                           progress=_tqdm_progress, on_start=lambda name: typer.echo(f"-> {name}"))
     _print_stage_table(stages)
