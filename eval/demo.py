@@ -34,7 +34,7 @@ def parts_from_annotation(session_dir: Path) -> list[pipeline.PartSpec]:
     return specs
 
 
-def capture_stage(out: Path, scene: str, frames: int, seed: int) -> Stage:
+def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 1.0) -> Stage:
     from capture import synth
 
     stamp = out / ".stamp-capture.json"
@@ -42,13 +42,14 @@ def capture_stage(out: Path, scene: str, frames: int, seed: int) -> Stage:
         raise ToolkitError(f"{out} already holds a session that `demo` did not make; give another folder "
                            "(python cli.py demo OUT)")
     return Stage("capture synth", stamp,
-                 lambda: synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True),
+                 lambda: synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True,
+                                   cfg=synth.SynthConfig(resolution_scale=scale)),
                  inputs=[], outputs=[out / "session.json", out / REFERENCE, out / ANNOTATION],
-                 params={"scene": scene, "frames": frames, "seed": seed})
+                 params={"scene": scene, "frames": frames, "seed": seed, "resolution_scale": scale})
 
 
-def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0, force: bool = False,
-             progress=None, on_start=None) -> dict:
+def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0, scale: float = 1.0,
+             force: bool = False, progress=None, on_start=None) -> dict:
     """Capture (if not current), then `run` with the scene's parts. Returns {"stages": per-stage
     results, "total_s", "label_errors": labels vs truth, "scores", "report"}."""
     from .truth import label_errors, scores_against_truth
@@ -57,7 +58,7 @@ def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES
 
     out = Path(out)
     t0 = time.perf_counter()
-    stages = run_stages([capture_stage(out, scene, frames, seed)], force=force, on_start=on_start)
+    stages = run_stages([capture_stage(out, scene, frames, seed, scale)], force=force, on_start=on_start)
     parts = parts_from_annotation(out)
     stages += pipeline.run(out, out / REFERENCE, parts, force=force, progress=progress,
                            on_start=on_start)
