@@ -295,16 +295,26 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
 def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/mesh.ply"),
             reference: Path = typer.Option(..., "--reference", help="reference mesh of the object"),
             out: Path = typer.Option(..., "--out", help="JSON file to write"),
-            mode: str = typer.Option("picks", "--mode", help="picks: reference <-> recon mesh pairs; extract: points on the reference")):
+            mode: str = typer.Option("picks", "--mode", help="picks: reference <-> recon mesh; part: part mesh <-> reference; extract: points on the reference"),
+            part_mesh: Optional[Path] = typer.Option(None, "--part-mesh", help="part mesh for --mode part")):
     """Pick points in Open3D's editing viewer (shift+click, Q to finish) -> a picks or extract JSON."""
     from core.errors import ToolkitError
     from core.io import write_json_atomic
     from gt_tools import pick
 
-    if mode not in ("picks", "extract"):
-        raise ToolkitError(f"--mode must be picks or extract, got {mode!r}")
+    if mode not in ("picks", "part", "extract"):
+        raise ToolkitError(f"--mode must be picks, part or extract, got {mode!r}")
+    if mode == "part" and part_mesh is None:
+        raise ToolkitError("--mode part needs --part-mesh PART_MESH")
     if not pick.has_display():
         raise ToolkitError(f"no display (DISPLAY is not set): cannot open the picking viewer; {pick.FORMATS_HELP}")
+    if mode == "part":
+        part_pts = pick.pick_points(part_mesh, "part mesh: shift+click points, Q when done")
+        ref_pts = pick.pick_points(reference, "reference mesh: the same points, same order")
+        doc = pick.picks_from_points(part_pts, ref_pts, scene_key="object")
+        write_json_atomic(out, doc)
+        typer.echo(f"{out}: {len(part_pts)} part picks")
+        return
     ref_pts = pick.pick_points(reference, "reference mesh: shift+click points, Q when done")
     if mode == "extract":
         doc = {"points": ref_pts.tolist(), "margin_m": 0.005}
@@ -395,6 +405,18 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
         table = {**res["safag"]["per_class"], "mean": res["safag"]["mean"]}
         write_json_atomic(json_out, table)  # exactly the table: one row per class, plus "mean"
         typer.echo(f"wrote {json_out}")
+
+
+@model_app.command("release")
+@user_errors
+def model_release(run: Path = typer.Option(..., help="A finished `model train` run folder."),
+                  command: str = typer.Option("", help="The training command, for the model card.")):
+    """Bundle a run as the default checkpoint and write its model card (measured test tables)."""
+    from safag import release
+
+    card = release.run(run, command=command)
+    s, u = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
+    typer.echo(f"bundled {card['size_mb']:.1f} MB; mean rot err seen {s['rot_err_deg']:.2f} deg, unseen {u['rot_err_deg']:.2f} deg")
 
 
 # ==== eval, run, demo ======================================================================

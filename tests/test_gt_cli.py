@@ -293,3 +293,22 @@ def test_pick_writes_picks_and_extract_files(done, tmp_path, monkeypatch):
     _fails(invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "q.json"),
            "same order")
     assert not (tmp_path / "q.json").exists()
+
+
+def test_pick_part_mode(done, tmp_path, monkeypatch):
+    import gt_tools.pick as pick
+
+    work, _ = done
+    pts = {"door.ply": np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0.0]]),
+           "object.ply": np.array([[1, 0, 0], [1.1, 0, 0], [1, 0.1, 0.0]])}
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(pick, "pick_points", lambda path, title: pts[path.name])
+    _fails(invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "p.json",
+                  "--mode", "part"), "--part-mesh")
+    r = invoke("gt", "pick", work, "--reference", work / "reference/object.ply", "--out", tmp_path / "p.json",
+               "--mode", "part", "--part-mesh", work / "reference/parts/door.ply")
+    assert r.exit_code == 0, r.output
+    from gt_tools.picks import load_picks, resolve_object
+
+    src, dst = resolve_object(load_picks(tmp_path / "p.json"), tmp_path / "p.json")
+    assert np.allclose(src, pts["door.ply"]) and np.allclose(dst, pts["object.ply"])
