@@ -9,6 +9,7 @@ Run: .venv/bin/python benchmarks/bench_synth.py [--quick] [--frames N] [--scenes
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -103,32 +104,37 @@ def main() -> None:
     frames = 10 if a.quick else a.frames
     scenes = ["drawer_cabinet", "bucket"] if a.quick else a.scenes.split(",")
     cfg = SynthConfig()
+    load = os.getloadavg()[0]
     split = step_split(cfg)
     rows, data = [], {"frames": frames, "split_s": split, "scenes": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in scenes:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             s = run(Path(tmp) / name, name, frames, seed=0, cfg=cfg)
-            dt = time.perf_counter() - t
+            dt, cpu = time.perf_counter() - t, time.process_time() - c
             q = depth_vs_truth(s)
-            data["scenes"][name] = {"total_s": dt, "s_per_frame": dt / frames, **q}
+            data["scenes"][name] = {"total_s": dt, "s_per_frame": dt / frames, "cpu_s_per_frame": cpu / frames, **q}
             b = {tuple(x["range_m"]): x for x in q["bins"]}
             cells = []
             for lo, hi in zip(RANGE_BINS_M[:-1], RANGE_BINS_M[1:]):
                 x = b.get((lo, hi))
                 cells.append(f"{x['median_mm']:.2f} / {x['p95_mm']:.1f}" if x else "-")
-            rows.append(f"| {name} | {dt:.1f} | {dt / frames:.2f} | " + " | ".join(cells)
+            rows.append(f"| {name} | {dt:.1f} | {dt / frames:.2f} | {cpu / frames:.2f} | " + " | ".join(cells)
                         + f" | {100 * q['missing_on_object']:.1f} |")
     hdr = " | ".join(f"{lo}-{hi} m" for lo, hi in zip(RANGE_BINS_M[:-1], RANGE_BINS_M[1:]))
     md = (f"Full-resolution synthetic captures ({frames} frames, seed 0): depth 1024x768 + colour 1280x720 with "
           f"shadows, written as PNGs. Depth error: distance of each measured point (every 2nd pixel, range < 1.2 m) "
           f"to the true table + object surface, median / 95th percentile in mm, by range.\n\n"
-          f"| scene | total s | s/frame | {hdr} | object pixels missing % |\n|---|---|---|" + "---|" * (len(RANGE_BINS_M))
+          f"| scene | total s | s/frame | CPU s/frame | {hdr} | object pixels missing % |\n|---|---|---|---|"
+          + "---|" * (len(RANGE_BINS_M))
           + "\n" + "\n".join(rows)
           + "\n\nOne frame's steps (median of 3, seconds): "
           + ", ".join(f"{k} {v:.3f}" for k, v in split.items())
-          + f".\n\nPeak memory {peak_rss_mb():.0f} MB.")
+          + f".\n\nCPU s/frame counts every thread (Open3D's ray casts use both cores), so it is the figure "
+            f"least affected by other load on the machine (load average at the start: {load:.1f}). "
+            f"Peak memory {peak_rss_mb():.0f} MB.")
     data["peak_rss_mb"] = peak_rss_mb()
+    data["load_average"] = load
     print(md)
     write_result("synth", "Synthetic camera: render speed and depth against the truth", md, data)
 
