@@ -284,7 +284,15 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gt_bench"), help="sessions are kept here and reused")
     ap.add_argument("--seed-list", default=None, help="comma-separated seeds (overrides --quick/--seeds)")
     ap.add_argument("--prepare", action="store_true", help="only capture + recon the sessions (for a later run)")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None,
+                    help="report on the sessions of earlier runs' results JSON files (runs split across processes)")
     args = ap.parse_args()
+    if args.merge:
+        recs = [r for f in args.merge for r in json.loads(f.read_text())["sessions"]]
+        md, data = report(recs, args)
+        print(md)
+        write_result("gt", "Ground truth: labels against the truth (gt object / part / labels)", md, data)
+        return
     seeds = SEEDS[:1] if args.quick else SEEDS[:args.seeds]
     if args.seed_list:
         seeds = tuple(int(x) for x in args.seed_list.split(","))
