@@ -46,7 +46,12 @@ def gapartnet_annotation(scene: SynthScene) -> list:
 
 
 def _ply_bytes(mesh) -> bytes:
-    return mesh.export(file_type="ply")
+    """Binary PLY with per-vertex colours (what Open3D reads; each closed component is one colour)."""
+    import trimesh
+
+    m = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=mesh.visual.vertex_colors)
+    return m.export(file_type="ply")
 
 
 def _write_reference(root: Path, scene: SynthScene) -> None:
