@@ -383,3 +383,21 @@ def test_object_placement_on_the_table():
         T = place_object(np.random.default_rng(seed), cfg)
         assert is_rigid(T) and T[2, 3] == 0 and np.allclose(T[:3, 2], [0, 0, 1])
         assert np.all(np.abs(T[:2, 3]) <= cfg.object_offset_m)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", SCENE_NAMES)
+def test_every_part_is_seen_during_the_scan(scene, tmp_path):
+    """Half resolution, 24 frames of the orbit: each part shows up in the part-id images (the
+    scan sees every handle, button and knob; about 10 s per scene)."""
+    import cv2
+
+    s = run(tmp_path / "s", scene, 24, seed=2, cfg=SynthConfig(resolution_scale=0.5))
+    parts = s.ground_truth["objects"][0]["parts"]
+    seen = np.zeros(len(parts), int)
+    for i in range(len(s)):
+        ids = cv2.imread(str(tmp_path / "s" / "truth" / "part_ids" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        k, n = np.unique(ids[ids >= ID_PART0] - ID_PART0, return_counts=True)
+        seen[k] = np.maximum(seen[k], n)
+    # a 1 cm button at 0.7 m covers ~25 pixels at half resolution
+    assert np.all(seen >= 15), dict(zip([p["name"] for p in parts], seen))
