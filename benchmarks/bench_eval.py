@@ -1,7 +1,7 @@
 """Evaluation benchmark: the scorer's check, the model on pipeline labels vs true poses, demo time.
 
     .venv/bin/python benchmarks/bench_eval.py            # 5 scenes x seeds 0,1 x 120 frames, + demo
-    .venv/bin/python benchmarks/bench_eval.py --quick    # 5 scenes x seed 0 x 60 frames, + demo
+    .venv/bin/python benchmarks/bench_eval.py --quick    # 5 scenes x seed 0 x 60 frames at half resolution, + demo
 
 Sessions are kept under runs/bench_eval/ (gitignored); a re-run skips the stages that are current
 (`--fresh` deletes them first). The demo is always timed from scratch in its own folder.
@@ -72,15 +72,15 @@ def pooled(results: list[dict], key: str) -> dict:
     return summarize_scores(rows, missing)
 
 
-def one_session(work: Path, scene: str, seed: int, frames: int) -> dict:
+def one_session(work: Path, scene: str, seed: int, frames: int, scale: float) -> dict:
     from eval.demo import run_demo
     from eval.scoring import score_frames
     from eval.truth import truth_labels
 
-    tag = f"{scene}-s{seed}-f{frames}"
+    tag = f"{scene}-s{seed}-f{frames}-x{scale:g}"
     t0 = time.perf_counter()
     try:
-        res = run_demo(work / tag, scene=scene, frames=frames, seed=seed)
+        res = run_demo(work / tag, scene=scene, frames=frames, seed=seed, scale=scale)
     except ToolkitError as e:
         return {"tag": tag, "scene": scene, "seed": seed, "error": str(e), "time_s": time.perf_counter() - t0}
     vt = res["scores_vs_truth"]
@@ -102,26 +102,42 @@ def one_session(work: Path, scene: str, seed: int, frames: int) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="seed 0 only, 60 frames")
+    ap.add_argument("--quick", action="store_true", help="seed 0 only, 60 frames, half resolution")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--seeds", default=None, help="comma-separated (default 0,1; --quick 0)")
     ap.add_argument("--frames", type=int, default=None, help="frames per scan (default 120; --quick 60)")
+    ap.add_argument("--scale", type=float, default=None, help="synthetic camera resolution (default 1; --quick 0.5)")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "bench_eval")
     ap.add_argument("--fresh", action="store_true", help="delete the kept sessions first")
     ap.add_argument("--no-demo", action="store_true", help="skip timing the demo")
+    ap.add_argument("--prepare", action="store_true", help="only bring the sessions up to their labels (no model), then stop")
     a = ap.parse_args()
     seeds = [int(s) for s in (a.seeds or ("0" if a.quick else "0,1")).split(",")]
     frames = a.frames or (60 if a.quick else 120)
+    scale = a.scale or (0.5 if a.quick else 1.0)
     if a.fresh and a.work.exists():
         shutil.rmtree(a.work)
     t_all = time.perf_counter()
 
+    if a.prepare:
+        from eval.demo import run_demo
+
+        for scene in a.scenes.split(","):
+            for seed in seeds:
+                tag = f"{scene}-s{seed}-f{frames}-x{scale:g}"
+                print(f"[bench_eval] preparing {tag}", flush=True)
+                try:
+                    run_demo(a.work / tag, scene=scene, frames=frames, seed=seed, scale=scale, skip_eval=True)
+                except ToolkitError as e:
+                    print(f"[bench_eval] {tag} failed: {e}", flush=True)
+        return
+
     results = []
     for scene in a.scenes.split(","):
         for seed in seeds:
-            print(f"[bench_eval] {scene} seed {seed} ({frames} frames)", flush=True)
+            print(f"[bench_eval] {scene} seed {seed} ({frames} frames, scale {scale:g})", flush=True)
             try:
-                results.append(one_session(a.work, scene, seed, frames))
+                results.append(one_session(a.work, scene, seed, frames, scale))
             except Exception:  # a crash in one session is reported, not hidden, and the rest still run
                 results.append({"tag": f"{scene}-s{seed}", "scene": scene, "seed": seed, "error": traceback.format_exc(limit=3)})
     ok = [r for r in results if "error" not in r]
@@ -147,7 +163,8 @@ def main():
         except ToolkitError as e:
             demo = {"error": str(e), "total_s": time.perf_counter() - t0}
 
-    md = [f"Bundled SAFAG checkpoint; synthetic scans ({frames} frames, seeds {seeds}) of every scene type, each "
+    md = [f"Bundled SAFAG checkpoint; synthetic scans ({frames} frames at {scale:g}x the L515's resolution, seeds {seeds}) "
+          "of every scene type, each "
           "through the whole pipeline (recon, gt object from the reference mesh, gt parts from the scan's GAPartNet "
           "annotation, gt labels, eval). The same predictions are scored against the pipeline's labels and against "
           "the true poses of the same frames: the difference is what the labelling pipeline costs the evaluation.", ""]
@@ -193,7 +210,7 @@ def main():
             md += ["| stage | time (s) |", "|---|---|"] + [f"| {s['name']} | {s['time_s']:.1f} |" for s in demo["stages"]]
             md.append(f"| **total** | **{demo['total_s']:.1f}** |")
     md += ["", f"Benchmark run time {time.perf_counter() - t_all:.0f} s, peak memory {peak_rss_mb():.0f} MB."]
-    data = {"frames": frames, "seeds": seeds, "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth")}
+    data = {"frames": frames, "scale": scale, "seeds": seeds, "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth")}
                                                           for r in results],
             "pooled_vs_labels": {k: v for k, v in lab.items() if k != "per_part"},
             "pooled_vs_truth": {k: v for k, v in tru.items() if k != "per_part"}, "scorer_check": check, "demo": demo}

@@ -156,8 +156,10 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
 
 
 def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None = None, checkpoint: Path | None = None,
-        configs: dict | None = None, force: bool = False, progress=None, on_start=None) -> list[dict]:
-    """Bring the session's outputs up to date. Returns per stage {"name", "ran", "time_s", "result"}."""
+        configs: dict | None = None, force: bool = False, progress=None, on_start=None,
+        skip_eval: bool = False) -> list[dict]:
+    """Bring the session's outputs up to date (all but eval with ``skip_eval``). Returns per stage
+    {"name", "ran", "time_s", "result"}."""
     if not parts:
         raise ToolkitError("give at least one --part NAME:CLASS[:key=value...]")
     if not Path(reference).is_file():
@@ -170,4 +172,4 @@ def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None 
     if len(set(names)) != len(names):
         raise ToolkitError(f"--part names must differ, got {names}")
     stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress)
-    return run_stages(stages, force=force, on_start=on_start)
+    return run_stages(stages[:-1] if skip_eval else stages, force=force, on_start=on_start)
