@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from core.errors import ToolkitError
-from core.io import read_json
+from core.io import read_json, write_text_atomic
 from core.session import Session
 
 from . import pipeline
@@ -37,13 +37,16 @@ def parts_from_annotation(session_dir: Path) -> list[pipeline.PartSpec]:
 def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 1.0) -> Stage:
     from capture import synth
 
-    stamp = out / ".stamp-capture.json"
-    if (out / "session.json").exists() and not stamp.exists():
+    marker = out / ".demo-session"  # written before capturing: an interrupted demo capture is redone
+    if (out / "session.json").exists() and not marker.exists():
         raise ToolkitError(f"{out} already holds a session that `demo` did not make; give another folder "
                            "(python cli.py demo OUT)")
-    return Stage("capture synth", stamp,
-                 lambda: synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True,
-                                   cfg=synth.SynthConfig(resolution_scale=scale)),
+
+    def capture():
+        write_text_atomic(marker, "made by `python cli.py demo`; it may overwrite this folder\n")
+        return synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True,
+                         cfg=synth.SynthConfig(resolution_scale=scale))
+    return Stage("capture synth", out / ".stamp-capture.json", capture,
                  inputs=[], outputs=[out / "session.json", out / REFERENCE, out / ANNOTATION],
                  params={"scene": scene, "frames": frames, "seed": seed, "resolution_scale": scale})
 
