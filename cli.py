@@ -511,7 +511,7 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
              scene: str = typer.Option("drawer_cabinet", help="Synthetic scene"),
              frames: int = typer.Option(120, help="Frames to capture"),
              seed: int = typer.Option(0, help="Scene and camera-path seed"),
-             scale: float = typer.Option(1.0, help="Render the cameras at this fraction of the L515's resolution"),
+             scale: float = typer.Option(0.5, help="Render the cameras at this fraction of the L515's resolution (1: full)"),
              force: bool = typer.Option(False, help="Redo every stage")):
     """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth)."""
     from eval.demo import run_demo

@@ -17,6 +17,7 @@ from .stamps import Stage, run_stages
 
 DEFAULT_SCENE = "drawer_cabinet"
 DEFAULT_FRAMES = 120
+DEFAULT_SCALE = 0.5  # half the L515's resolution: the whole demo in minutes on 2 cores (1.0: full size)
 ANNOTATION = Path("reference") / "link_annotation_gapartnet.json"
 REFERENCE = Path("reference") / "object.ply"
 
@@ -51,7 +52,8 @@ def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 
                  params={"scene": scene, "frames": frames, "seed": seed, "resolution_scale": scale})
 
 
-def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0, scale: float = 1.0,
+def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0,
+             scale: float = DEFAULT_SCALE,
              force: bool = False, progress=None, on_start=None, skip_eval: bool = False) -> dict:
     """Capture (if not current), then `run` with the scene's parts. Returns {"stages": per-stage
     results, "total_s", "label_errors": labels vs truth, "scores", "report"}."""
