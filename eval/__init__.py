@@ -26,7 +26,7 @@ class EvalConfig:
     n_points: int = 1024  # points per part sent to the model (the SAFAG/GAPartNet input size)
     depth_margin_m: float = 0.01  # measured depth this far in front of or behind the label's box still belongs (noise)
     box_grow_m: float = 0.003  # the box is grown by this for the pixel test (label and mask edges are not exact)
-    min_points: int = 64  # fewer segmented points than this: the frame is skipped, not guessed at
+    min_points: int = 32  # fewer segmented points than this: the frame is skipped, not guessed at
     seed: int = 0  # point sampling
     batch_size: int = 32  # parts per model call
     n_gallery: int = 8  # frames drawn in the report
