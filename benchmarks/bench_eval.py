@@ -122,8 +122,8 @@ def main():
     if a.prepare:
         from eval.demo import run_demo
 
-        for scene in a.scenes.split(","):
-            for seed in seeds:
+        for seed in seeds:  # every scene once first
+            for scene in a.scenes.split(","):
                 tag = f"{scene}-s{seed}-f{frames}-x{scale:g}"
                 print(f"[bench_eval] preparing {tag}", flush=True)
                 try:
@@ -133,8 +133,8 @@ def main():
         return
 
     results = []
-    for scene in a.scenes.split(","):
-        for seed in seeds:
+    for seed in seeds:
+        for scene in a.scenes.split(","):
             print(f"[bench_eval] {scene} seed {seed} ({frames} frames, scale {scale:g})", flush=True)
             try:
                 results.append(one_session(a.work, scene, seed, frames, scale))
