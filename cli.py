@@ -389,11 +389,15 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
                split: str = typer.Option("seen", help="seen or unseen."),
                data: Optional[Path] = typer.Option(None, help="Test set .npz (default runs/safag_data/test_SPLIT.npz)."),
                json_out: Optional[Path] = typer.Option(None, "--json", help="Write the table as JSON here."),
-               baseline: bool = typer.Option(True, help="Also score the OBB baseline.")):
+               baseline: bool = typer.Option(True, help="Also score the OBB baseline."),
+               threads: int = typer.Option(1, help="torch threads (1 is fastest on a shared 2-core machine).")):
     """Per-class table (both rotation protocols, translation, accuracies), axis error, throughput."""
+    import torch
+
     from core.io import write_json_atomic
     from safag import evaluate
 
+    torch.set_num_threads(threads)
     res = evaluate.run(checkpoint, data, split, baseline=baseline)
     typer.echo(evaluate.format_table(res["safag"], f"SAFAG, {split} split ({res['data']})"))
     if baseline:
@@ -412,8 +416,11 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
 def model_release(run: Path = typer.Option(..., help="A finished `model train` run folder."),
                   command: str = typer.Option("", help="The training command, for the model card.")):
     """Bundle a run as the default checkpoint and write its model card (measured test tables)."""
+    import torch
+
     from safag import release
 
+    torch.set_num_threads(1)  # see `model test --threads`
     card = release.run(run, command=command)
     s, u = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
     typer.echo(f"bundled {card['size_mb']:.1f} MB; mean rot err seen {s['rot_err_deg']:.2f} deg, unseen {u['rot_err_deg']:.2f} deg")

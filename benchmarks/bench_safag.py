@@ -70,7 +70,7 @@ def main_tables(per_class: int, seconds: float) -> tuple:
     return "\n\n".join(md), out
 
 
-def ablations(steps: int, per_class: int) -> tuple:
+def ablations(steps: int, per_class: int, variants=None) -> tuple:
     import torch
 
     from safag import evaluate, train
@@ -81,7 +81,9 @@ def ablations(steps: int, per_class: int) -> tuple:
     test = _subset(load_npz(default_test_path("seen")), per_class)
     rows, data = [], {}
     tcfg = TrainConfig(steps=steps, batch_size=16, warmup_axis_steps=max(1, steps // 8), ckpt_every=10 ** 9)
-    for name, over in ABLATIONS:
+    for i, (name, over) in enumerate(ABLATIONS):
+        if variants is not None and i not in variants:
+            continue
         cfg = SafagConfig(**{**ABLATION_MODEL, **over})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
@@ -94,14 +96,17 @@ def ablations(steps: int, per_class: int) -> tuple:
                     f"{100 * m['acc_10deg10cm']:.1f}% | {secs:.0f} |")
         data[name] = {"override": over, "mean": m, "train_s": secs}
         print(rows[-1], flush=True)
-    full = data[ABLATIONS[0][0]]["mean"]["rot_err_deg"]
-    plain = data[ABLATIONS[1][0]]["mean"]["rot_err_deg"]
     md = (f"Equal budget: {steps} steps x batch 16 each, model {ABLATION_MODEL}, trained on train_seen, scored on "
           f"{per_class} seen test samples per class.\n\n"
           "| variant | rot (deg) | rot SAFAG (deg) | trans (cm) | 10deg10cm | train (s) |\n|---|---|---|---|---|---|\n"
-          + "\n".join(rows)
-          + f"\n\nSymmetry-aware design vs plain loss: mean rotation error {full:.2f} vs {plain:.2f} deg "
-          f"({100 * (full - plain) / plain:+.1f}%; the paper: -79.9% on seen).")
+          + "\n".join(rows))
+    if ABLATIONS[0][0] in data and ABLATIONS[1][0] in data:
+        full, plain = data[ABLATIONS[0][0]]["mean"]["rot_err_deg"], data[ABLATIONS[1][0]]["mean"]["rot_err_deg"]
+        md += (f"\n\nSymmetry-aware design vs plain loss: mean rotation error {full:.2f} vs {plain:.2f} deg "
+               f"({100 * (full - plain) / plain:+.1f}%; the paper: -79.9% on seen).")
+    skipped = [n for i, (n, _) in enumerate(ABLATIONS) if variants is not None and i not in variants]
+    if skipped:
+        md += "\n\nNot run this time (the script runs them with --variants): " + "; ".join(skipped) + "."
     return md, {"steps": steps, "model": ABLATION_MODEL, "variants": data}
 
 
@@ -110,6 +115,8 @@ def main():
     ap.add_argument("--quick", action="store_true", help="10 samples per class, 1 s timing")
     ap.add_argument("--ablations", type=int, default=0, help="steps per ablation run (0: skip)")
     ap.add_argument("--ablation-test-per-class", type=int, default=20)
+    ap.add_argument("--variants", type=str, default="", help="comma-separated ablation indices (default all): "
+                    + ", ".join(f"{i} = {n}" for i, (n, _) in enumerate(ABLATIONS)))
     ap.add_argument("--skip-tables", action="store_true")
     args = ap.parse_args()
     import torch
@@ -122,7 +129,8 @@ def main():
         print(write_result("safag", "SAFAG part pose model (synthetic test splits)", md, data))
     if args.ablations:
         t1 = time.perf_counter()
-        md, data = ablations(args.ablations, args.ablation_test_per_class)
+        variants = [int(v) for v in args.variants.split(",")] if args.variants else None
+        md, data = ablations(args.ablations, args.ablation_test_per_class, variants)
         md += f"\n\nAblation runtime {time.perf_counter() - t1:.0f} s."
         print(write_result("safag_ablations", "SAFAG ablations (short equal-budget runs)", md, data))
 

@@ -50,7 +50,7 @@ def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) 
     if len(list_of_points) == 0:
         return np.zeros((0, 4, 4))
     n = model.cfg.n_points
-    pts = np.stack([_prepare(p, n, i) for i, p in enumerate(list_of_points)])
+    pts = np.stack([_prepare(p, n, 0) for p in list_of_points])  # same sample whatever the batch
     cls = np.array([get_class(c).id - 1 for c in list_of_classes], np.int64)
     device = next(model.parameters()).device
     out = np.tile(np.eye(4), (len(pts), 1, 1))

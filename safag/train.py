@@ -82,6 +82,12 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
                  "np_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state()}
         save_checkpoint(last, model, train_state=state)
 
+    def save_final():
+        elapsed = elapsed0 + time.time() - t0
+        meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
+        save_checkpoint(out / "safag.pt", model, meta=meta)
+        return elapsed
+
     parts = {}
     try:
         while step < tcfg.steps:
@@ -108,14 +114,13 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
             if time_limit_s is not None and time.time() - t0 > time_limit_s:
                 break
     except KeyboardInterrupt:
-        save_train()  # an interrupted run resumes from here
+        save_train()  # an interrupted run resumes from here ...
+        save_final()  # ... and its weights so far are usable
         raise
     finally:
         log.close()
     save_train()
-    elapsed = elapsed0 + time.time() - t0
-    meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
-    save_checkpoint(out / "safag.pt", model, meta=meta)
+    elapsed = save_final()
     write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
 
