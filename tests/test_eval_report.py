@@ -5,7 +5,6 @@ import subprocess
 
 import cv2
 import numpy as np
-import pytest
 
 import eval as evaluation
 from eval.draw import LABEL_BGR, PRED_BGR, box_corners_p, overlay
