@@ -36,7 +36,7 @@ def track_session(s: Session, cfg: ReconConfig, progress=None):
     for i in range(len(s)):
         t0 = time.perf_counter()
         depth_m = crop_depth(s.read_depth_m(i), cam, cfg)
-        cloud = tracking_cloud(depth_m, cam, cfg)
+        cloud = tracking_cloud(depth_m, cam, cfg, tracker.plane_hint(i))
         t1 = time.perf_counter()
         tracks.append(tracker.track(i, cloud))
         t_pre, t_icp = t_pre + t1 - t0, t_icp + time.perf_counter() - t1

@@ -24,7 +24,12 @@ class ReconConfig:
     plane_voxel_m: float = 0.01
     """RANSAC runs on a cloud downsampled to this voxel (the full cloud takes seconds per frame)."""
     plane_min_fraction: float = 0.15
-    """Only a plane holding at least this fraction of the points counts as 'large' and is removed."""
+    """In the first frame, only a plane holding at least this fraction of the points counts as the
+    table; later frames look for it near where the tracked motion predicts it (plane_hint_*)."""
+    plane_hint_m: float = 0.03
+    """Later frames search the table among points within this distance of the predicted plane ..."""
+    plane_hint_deg: float = 10.0
+    """... and accept a plane within this angle of it."""
 
     # ---- tracking ------------------------------------------------------------------------
     pixel_stride: int = 2
@@ -54,14 +59,18 @@ class ReconConfig:
     """A solution more than this far from the prediction counts as a tracking failure."""
     max_step_deg: float = 20.0
     """A solution rotated more than this from the prediction counts as a tracking failure."""
-    keyframe_step_m: float = 0.05
-    """A new keyframe is made once the camera moved this far from the current keyframe ..."""
-    keyframe_step_deg: float = 10.0
+    keyframe_step_m: float = 0.15
+    """A new keyframe is made once the camera moved this far from the current keyframe ...
+    (long baselines drift less: on a synthetic orbit 5 cm / 10 deg / 0.5 gave 5.8 mm ATE before loop
+    closure, 15 cm / 30 deg / 0.3 gave 4.3 mm)"""
+    keyframe_step_deg: float = 30.0
     """... or turned this much, or its fitness against the keyframe dropped below keyframe_fitness."""
-    keyframe_fitness: float = 0.5
+    keyframe_fitness: float = 0.3
     """See keyframe_step_deg."""
     relocalise_keyframes: int = 6
     """A frame that fails is retried against this many recent keyframes, then by global registration."""
+    relocalise_min_fitness: float = 0.6
+    """A re-localisation is accepted only with at least this fitness (a wrong one derails the rest)."""
 
     # ---- loop closure (beyond the paper) -------------------------------------------------
     loop_closure: bool = True

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from core.se3 import inv_T, make_T, project_to_rotation, rotation_angle_rad
 
 from .config import ReconConfig
-from .preprocess import TrackingCloud
+from .preprocess import TrackingCloud, plane_to_frame
 
 reg = o3d.pipelines.registration
 
@@ -165,9 +165,24 @@ class Tracker:
     keyframes: list = field(default_factory=list)
     _last: tuple | None = None  # (frame position, T_wc) of the last tracked frame
     _velocity: np.ndarray = field(default_factory=lambda: np.eye(4))  # camera motion per frame
+    _plane_w: np.ndarray | None = None  # the table plane in the world, from the last frame that saw it
 
-    def _good(self, r: IcpResult) -> bool:
-        return r.fitness > self.cfg.min_fitness and r.inlier_rmse_m < self.cfg.max_inlier_rmse_m
+    def predict(self, pos: int) -> np.ndarray | None:
+        """Constant-velocity prediction of T_wc for frame ``pos`` (None before the first frame)."""
+        if self._last is None:
+            return None
+        last_pos, T_last = self._last
+        gap = pos - last_pos
+        return rigid(T_last @ np.linalg.matrix_power(self._velocity, gap)) if gap <= 2 else T_last
+
+    def plane_hint(self, pos: int) -> np.ndarray | None:
+        """The table plane predicted in frame ``pos``'s camera frame, or None."""
+        T = self.predict(pos)
+        return None if T is None or self._plane_w is None else plane_to_frame(self._plane_w, inv_T(T))
+
+    def _good(self, r: IcpResult, min_fitness: float | None = None) -> bool:
+        return (r.fitness > (self.cfg.min_fitness if min_fitness is None else min_fitness)
+                and r.inlier_rmse_m < self.cfg.max_inlier_rmse_m)
 
     def track(self, pos: int, cloud: TrackingCloud) -> FrameTrack:
         cfg = self.cfg
@@ -177,29 +192,34 @@ class Tracker:
         if not self.keyframes:  # the first usable frame defines the world frame
             self.keyframes.append(Keyframe(pos, np.eye(4), cloud))
             self._last = (pos, np.eye(4))
+            self._plane_w = cloud.plane
             return FrameTrack(np.eye(4), 1.0, 0.0, 1.0, keyframe=0, T_kf_c=np.eye(4), is_keyframe=True)
         last_pos, T_last = self._last
         gap = pos - last_pos
-        T_prior = rigid(T_last @ np.linalg.matrix_power(self._velocity, gap)) if gap <= 2 else T_last
+        T_prior = self.predict(pos)
         kid = len(self.keyframes) - 1
         kf = self.keyframes[kid]
         T_kc_prior = inv_T(kf.T_wc) @ T_prior
         r = register(cloud, kf.cloud, T_kc_prior, T_kc_prior, cfg)
         step_m, step_deg = _step(T_kc_prior, r.T_ts)
         relocalised, why = None, None
-        if not self._good(r) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg:
+        failed = not self._good(r) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
+        if failed or r.fitness < cfg.relocalise_min_fitness:  # lost, or a doubtful local minimum
             why = (f"fitness {r.fitness:.2f}, inlier RMSE {r.inlier_rmse_m * 1000:.1f} mm, "
                    f"{step_m * 1000:.0f} mm / {step_deg:.1f} deg from the prediction")
-            kid, r = self._relocalise(cloud, T_prior)
-            if r is None:
+            kid2, r2 = self._relocalise(cloud, T_prior)
+            if r2 is not None and (failed or r2.fitness > r.fitness + 0.05):
+                kid, r, kf = kid2, r2, self.keyframes[kid2]
+                relocalised = f"against keyframe {kid} (frame {kf.frame}) after {why}"
+            elif failed:
                 return FrameTrack(None, dropped_reason=f"tracking lost ({why}); re-localisation failed")
-            kf = self.keyframes[kid]
-            relocalised = f"against keyframe {kid} (frame {kf.frame}) after {why}"
         T_wc = rigid(kf.T_wc @ r.T_ts)
         out = FrameTrack(T_wc, r.fitness, r.inlier_rmse_m, r.eig_ratio, r.degenerate, relocalised,
                          keyframe=kid, T_kf_c=r.T_ts)
         self._velocity = inv_T(T_last) @ T_wc if gap == 1 else np.eye(4)
         self._last = (pos, T_wc)
+        if cloud.plane is not None:
+            self._plane_w = plane_to_frame(cloud.plane, T_wc)
         step_m, step_deg = _step(kf.T_wc, T_wc)
         if (step_m > cfg.keyframe_step_m or step_deg > cfg.keyframe_step_deg or r.fitness < cfg.keyframe_fitness
                 or relocalised is not None):
@@ -218,7 +238,7 @@ class Tracker:
             kf = self.keyframes[kid]
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
                 r = register(cloud, kf.cloud, T_init, None, cfg)
-                if self._good(r) and r.eig_ratio >= cfg.degeneracy_ratio and (best[1] is None or r.fitness > best[1].fitness):
+                if self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio and (best[1] is None or r.fitness > best[1].fitness):
                     best = (kid, r)
             if best[1] is not None and best[1].fitness > cfg.keyframe_fitness:
                 return best
@@ -227,6 +247,6 @@ class Tracker:
         kid = ids[0]
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
-        if self._good(r) and r.eig_ratio >= cfg.degeneracy_ratio:
+        if self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio:
             return kid, r
         return None, None

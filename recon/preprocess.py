@@ -28,22 +28,39 @@ def crop_depth(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> np.
     return np.where(keep, depth_m, np.float32(0.0))
 
 
-def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, seed: int = 0):
+def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, hint: np.ndarray | None = None, seed: int = 0):
     """RANSAC plane on a ``plane_voxel_m`` copy of (N, 3) camera points.
 
-    Returns (plane (4,) [a, b, c, d] with unit normal, fraction of the voxel cloud on it), or
-    (None, 0.0) when there are too few points."""
+    Without ``hint`` the largest plane, kept when it holds at least plane_min_fraction of the points.
+    With ``hint`` (4,) (the table predicted from the previous frames) only points within
+    plane_hint_m of it are searched and the plane must lie within plane_hint_deg of it, so a large
+    face of the object is never taken for the table. Returns (plane (4,) [a, b, c, d], unit normal,
+    or None; fraction of the voxel cloud on it)."""
     if len(pts_c) < 3:
         return None, 0.0
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
-    small = pcd.voxel_down_sample(cfg.plane_voxel_m)
-    if len(small.points) < 10:
+    small = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c)).voxel_down_sample(cfg.plane_voxel_m).points)
+    n_all = len(small)
+    if hint is not None:
+        small = small[np.abs(small @ hint[:3] + hint[3]) < cfg.plane_hint_m]
+    if len(small) < 10:
         return None, 0.0
     o3d.utility.random.seed(seed)  # reproducible RANSAC
-    plane, inliers = small.segment_plane(cfg.plane_distance_m, 3, cfg.plane_iterations)
+    plane, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(small)).segment_plane(
+        cfg.plane_distance_m, 3, cfg.plane_iterations)
     plane = np.asarray(plane, dtype=np.float64)
     plane /= np.linalg.norm(plane[:3])
-    return plane, len(inliers) / len(small.points)
+    fraction = len(inliers) / n_all
+    if hint is None:
+        ok = fraction >= cfg.plane_min_fraction
+    else:
+        ok = abs(plane[:3] @ hint[:3]) > np.cos(np.radians(cfg.plane_hint_deg)) and fraction >= 0.02
+    return (plane, fraction) if ok else (None, fraction)
+
+
+def plane_to_frame(plane_b: np.ndarray, T_ab: np.ndarray) -> np.ndarray:
+    """Plane [n, d] (n . p + d = 0) given in frame b, expressed in frame a."""
+    n_a = T_ab[:3, :3] @ plane_b[:3]
+    return np.append(n_a, plane_b[3] - n_a @ T_ab[:3, 3])
 
 
 @dataclass
@@ -71,16 +88,16 @@ class TrackingCloud:
 
 
 
-def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> TrackingCloud:
-    """Tracking cloud of a *cropped* (H, W) depth image (see ``crop_depth``), camera frame."""
+def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig,
+                   plane_hint: np.ndarray | None = None) -> TrackingCloud:
+    """Tracking cloud of a *cropped* (H, W) depth image (see ``crop_depth``), camera frame, with the
+    table plane removed (``plane_hint``: the predicted table plane in this camera frame, or None)."""
     pts_c, _ = cam.back_project(depth_m, stride=cfg.pixel_stride)
     plane, fraction = None, 0.0
     if cfg.plane_removal:
-        plane, fraction = fit_table_plane(pts_c, cfg)
-        if plane is not None and fraction >= cfg.plane_min_fraction:
+        plane, fraction = fit_table_plane(pts_c, cfg, plane_hint)
+        if plane is not None:
             pts_c = pts_c[np.abs(pts_c @ plane[:3] + plane[3]) > cfg.plane_distance_m]
-        else:
-            plane = None
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
     fine = pcd.voxel_down_sample(cfg.track_voxel_m)
     return TrackingCloud(fine, fine.voxel_down_sample(2 * cfg.track_voxel_m), plane, fraction,
