@@ -39,7 +39,7 @@ def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 
     from capture import synth
 
     marker = out / ".demo-session"  # written before capturing: an interrupted demo capture is redone
-    if (out / "session.json").exists() and not marker.exists():
+    if (out / "session.json").exists() and not marker.exists() and not (out / ".stamp-capture.json").exists():
         raise ToolkitError(f"{out} already holds a session that `demo` did not make; give another folder "
                            "(python cli.py demo OUT)")
 
