@@ -436,7 +436,8 @@ def _tqdm_progress(iterable, desc: str, total: int):
 def _print_scores(scores: dict) -> None:
     s = scores["summary"]
     typer.echo(f"{scores['method']}: {s['overall'].get('n', 0)} part-frames scored, "
-               f"{s['overall'].get('n_missing', 0)} missing, {len(scores['skipped'])} skipped")
+               f"{s['overall'].get('n_missing', 0)} without a prediction (counted as misses; "
+               f"{len(scores['skipped'])} of them had too few segmented points)")
     typer.echo(f"{'class':<20}{'n':>5}{'Re deg':>9}{'Te cm':>8}  5d2cm 5d5cm 10d5cm 10d10cm")
     for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"])]:
         if "rot_err_deg" not in c:
