@@ -13,6 +13,7 @@ import numpy as np
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.io import write_json_atomic, write_with_temp
+from core.se3 import inv_T
 from core.session import Session
 
 from .config import ReconConfig
@@ -53,14 +54,11 @@ def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
         T_wk, loops = optimise_keyframes(tracker.keyframes, cfg)
     else:
         T_wk, loops = [kf.T_wc for kf in tracker.keyframes], []
-    T0_inv = None
-    poses = []
-    for t in tracks:
-        poses.append(None if t.T_wc is None else T_wk[t.keyframe] @ t.T_kf_c)
+    poses = [None if t.T_wc is None else T_wk[t.keyframe] @ t.T_kf_c for t in tracks]
     # keep the world frame on the first tracked camera (pose-graph node 0 is fixed, but be exact)
     first = next((T for T in poses if T is not None), None)
     if first is not None:
-        T0_inv = np.linalg.inv(first)
+        T0_inv = inv_T(first)
         poses = [None if T is None else T0_inv @ T for T in poses]
     return poses, loops
 

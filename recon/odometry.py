@@ -232,18 +232,17 @@ class Tracker:
         """Retry against recent keyframes from the prediction and from each keyframe's own pose,
         then globally (FPFH + RANSAC) against the latest. Returns (keyframe id, IcpResult) or (None, None)."""
         cfg = self.cfg
-        best = (None, None)
         ids = list(range(len(self.keyframes)))[::-1][:cfg.relocalise_keyframes]
-        for kid in ids:
+        for kid in ids:  # newest first; the first keyframe that gives an acceptable pose wins
             kf = self.keyframes[kid]
+            best = None
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
                 r = register(cloud, kf.cloud, T_init, None, cfg)
-                if self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio and (best[1] is None or r.fitness > best[1].fitness):
-                    best = (kid, r)
-            if best[1] is not None and best[1].fitness > cfg.keyframe_fitness:
-                return best
-        if best[1] is not None:
-            return best
+                ok = self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
+                if ok and (best is None or r.fitness > best.fitness):
+                    best = r
+            if best is not None:
+                return kid, best
         kid = ids[0]
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
