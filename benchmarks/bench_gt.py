@@ -24,6 +24,7 @@ import numpy as np
 
 from common import peak_rss_mb, write_result  # noqa: E402  (sets sys.path)
 
+from core.errors import ToolkitError
 from core.io import write_json_atomic
 from core.pose_errors import pose_errors
 from core.se3 import inv_T, make_T, rot_axis_angle, transform_points
@@ -201,7 +202,12 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
             hints = {"hinge": transform_points(T_op, np.array([[-size[0] / 2, -size[1] / 2, 0],
                                                               [size[0] / 2, -size[1] / 2, 0]])).tolist()}
         name = f"{p['name']}__mesh"
-        d = gt_tools.run_part(root, name, p["class"], mesh_path=pm_path, picks_path=root / "part_picks_sim.json", hints=hints)
+        try:
+            d = gt_tools.run_part(root, name, p["class"], mesh_path=pm_path, picks_path=root / "part_picks_sim.json",
+                                  hints=hints)
+        except ToolkitError as e:  # recorded, not fatal: one part's refusal is a result too
+            parts_res.append({"part": p["name"], "class": p["class"], "error": str(e)})
+            continue
         (root / "gt" / "parts" / f"{name}.json").unlink()  # keep the labels' part set as the truth's
         e = pose_errors(np.asarray(d["T_op"]), T_op, p["class"])
         parts_res.append({"part": p["name"], "class": p["class"], **e,
@@ -215,7 +221,9 @@ def _pct(x, q):
     return float(np.percentile(np.asarray(x, float), q)) if len(x) else float("nan")
 
 
-def report(recs: list[dict], args) -> tuple[str, dict]:
+def report(all_recs: list[dict], args) -> tuple[str, dict]:
+    errors = [r for r in all_recs if "error" in r]
+    recs = [r for r in all_recs if "error" not in r]
     lines = [f"Synthetic scans (`capture synth`, resolution scale {args.scale}, "
              f"{recs[0]['frames']} frames each), real `recon`, then `gt object` / `gt part` / `gt labels`. "
              "Label errors: every (part, tracked frame) against inv(T_wc) T_wo T_op of the truth, "
@@ -242,8 +250,12 @@ def report(recs: list[dict], args) -> tuple[str, dict]:
         lines.append(f"| {x['scene']} | {x['seed']} | {a['rot_med_deg']:.2f} / {a['trans_med_mm']:.1f} | "
                      f"{'yes' if ok else 'NO'} | {flag_txt} | {np.median(pr):.2f} / {np.median(pt):.1f} | "
                      f"{_pct(pr, 95):.2f} / {_pct(pt, 95):.1f} |")
-    lines += ["", f"Automatic registration: success on {n_ok}/{len(recs)} sessions "
-              f"({n_ok / len(recs):.0%}); failures flagged by the tool: {n_fail_flagged}/{n_fail}.", ""]
+    for r in errors:
+        lines.append(f"| {r['scene']} | {r['seed']} | refused: {r['error']} | NO | yes (error) | | |")
+    n_fail += len(errors)
+    n_fail_flagged += len(errors)
+    lines += ["", f"Automatic registration: success on {n_ok}/{len(all_recs)} sessions "
+              f"({n_ok / len(all_recs):.0%}); failures flagged by the tool: {n_fail_flagged}/{n_fail}.", ""]
     keys = list(recs[0]["perturb"])
     lines += ["### Depth residual against a deliberate error of T_wo (from the picks pose)\n",
               "Median over sessions of the per-session median `depth_residual_mm` (visible part frames), "
@@ -251,7 +263,8 @@ def report(recs: list[dict], args) -> tuple[str, dict]:
               "| error | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|",
               "| residual (mm) | " + " | ".join(f"{np.median([x['perturb'][k]['median_residual_mm'] for x in recs]):.2f}" for k in keys) + " |",
               "| flagged | " + " | ".join(f"{np.mean([x['perturb'][k]['flagged_fract'] for x in recs]):.0%}" for k in keys) + " |", ""]
-    pm = [p for x in recs for p in x["part_mesh"]]
+    pm = [p for x in recs for p in x["part_mesh"] if "error" not in p]
+    refused = [p for x in recs for p in x["part_mesh"] if "error" in p]
     if pm:
         lines += ["### Part boxes from a part mesh (`gt part --mesh --picks`, 2 mm pick error) against the truth\n",
                   "| class | parts | median rot (deg) | max rot (deg) | median trans (mm) | max size error (mm) |",
@@ -261,6 +274,8 @@ def report(recs: list[dict], args) -> tuple[str, dict]:
             lines.append(f"| {c} | {len(q)} | {np.median([p['rot_err_deg'] for p in q]):.3f} | "
                          f"{max(p['rot_err_deg'] for p in q):.3f} | {np.median([p['trans_err_m'] for p in q]) * 1000:.2f} | "
                          f"{max(p['size_err_mm'] for p in q):.2f} |")
+        if refused:
+            lines.append(f"\nRefused ({len(refused)}): " + "; ".join(f"{p['part']}: {p['error']}" for p in refused))
         lines.append("")
     tk = ["object_auto_s", "object_picks_s", "labels_s", "synth_s", "recon_s"]
     lines += ["### Time per session (seconds, this machine, shared with other jobs)\n",
@@ -268,7 +283,7 @@ def report(recs: list[dict], args) -> tuple[str, dict]:
               "| " + " | ".join(f"{np.median([x['times'][k] for x in recs if k in x['times']]):.1f}"
                                 if any(k in x["times"] for x in recs) else "cached" for k in tk) + " |", "",
               f"Peak memory {peak_rss_mb():.0f} MB."]
-    data = {"sessions": recs, "success": n_ok, "n": len(recs), "failures_flagged": n_fail_flagged, "failures": n_fail,
+    data = {"sessions": all_recs, "success": n_ok, "n": len(all_recs), "failures_flagged": n_fail_flagged, "failures": n_fail,
             "picks_rot_median_deg": float(np.median(rot)), "picks_rot_p95_deg": _pct(rot, 95),
             "picks_trans_median_mm": float(np.median(tr)), "picks_trans_p95_mm": _pct(tr, 95)}
     return "\n".join(lines), data
@@ -284,6 +299,9 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gt_bench"), help="sessions are kept here and reused")
     ap.add_argument("--seed-list", default=None, help="comma-separated seeds (overrides --quick/--seeds)")
     ap.add_argument("--prepare", action="store_true", help="only capture + recon the sessions (for a later run)")
+    ap.add_argument("--reuse", action="store_true", help="reuse sessions' records from an earlier run")
+    ap.add_argument("--out-json", type=Path, default=None,
+                    help="write the sessions' records here instead of benchmarks/results (for --merge)")
     ap.add_argument("--merge", nargs="+", type=Path, default=None,
                     help="report on the sessions of earlier runs' results JSON files (runs split across processes)")
     args = ap.parse_args()
@@ -305,10 +323,23 @@ def main() -> None:
     for seed in seeds:
         for scene in args.scenes.split(","):
             t = time.perf_counter()
-            recs.append(run_session(scene, seed, args.work, args.frames, args.scale))
+            cache = args.work / f"{scene}_{seed}" / "bench_gt_record.json"
+            if args.reuse and cache.is_file():
+                recs.append(json.loads(cache.read_text()))
+            else:
+                try:
+                    recs.append(run_session(scene, seed, args.work, args.frames, args.scale))
+                except ToolkitError as e:  # the tool refused the session: reported as such
+                    recs.append({"scene": scene, "seed": seed, "error": str(e)})
+                    print(f"{scene} {seed}: error: {e}", flush=True)
+                    continue
+                write_json_atomic(cache, recs[-1])
             print(f"{scene} {seed}: auto {recs[-1]['auto']['rot_med_deg']:.2f} deg {recs[-1]['auto']['trans_med_mm']:.1f} mm, "
                   f"picks {np.median(recs[-1]['picks']['rot_deg']):.2f} deg {np.median(recs[-1]['picks']['trans_mm']):.1f} mm "
                   f"({time.perf_counter() - t:.0f} s)", flush=True)
+    if args.out_json:
+        write_json_atomic(args.out_json, {"sessions": recs})
+        return
     md, data = report(recs, args)
     print(md)
     write_result("gt", "Ground truth: labels against the truth (gt object / part / labels)", md, data)

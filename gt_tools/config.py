@@ -56,6 +56,7 @@ class PartConfig:
     icp_voxels_m: tuple = (0.004, 0.002, 0.001)
     icp_max_dist_m: tuple = (0.012, 0.005, 0.0025)
     icp_iterations: tuple = (30, 30, 40)
+    pick_min_spread_m: float = 0.002  # part picks: spread off their best-fit line (small buttons)
     inlier_dist_m: float = 0.002
     min_fitness: float = 0.95        # a part mesh of the same object fits ~1.0; a slid/rotated one less
     # extraction defaults (an extract JSON may override each)

@@ -80,8 +80,8 @@ def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
     icp = dict(voxels_m=cfg.icp_voxels_m, max_dist_m=cfg.icp_max_dist_m, iterations=cfg.icp_iterations)
     if pairs is not None:
         src, dst = P.resolve_object(pairs, picks_path)
-        register.check_pick_geometry(src, 0.005, "part picks (part side)")
-        register.check_pick_geometry(dst, 0.005, "part picks (object side)")
+        register.check_pick_geometry(src, cfg.pick_min_spread_m, "part picks (part side)")
+        register.check_pick_geometry(dst, cfg.pick_min_spread_m, "part picks (object side)")
         starts = [("picks_svd+icp", register.kabsch(src, dst))]
     else:
         voxel = max(0.005, float(np.linalg.norm(np.ptp(obs, 0))) / 15)
