@@ -520,11 +520,13 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
              frames: int = typer.Option(120, help="Frames to capture"),
              seed: int = typer.Option(0, help="Scene and camera-path seed"),
              scale: float = typer.Option(0.5, help="Render the cameras at this fraction of the L515's resolution (1: full)"),
+             checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
              force: bool = typer.Option(False, help="Redo every stage")):
     """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth)."""
     from eval.demo import run_demo
 
-    res = run_demo(out, scene=scene, frames=frames, seed=seed, scale=scale, force=force, progress=_tqdm_progress,
+    res = run_demo(out, scene=scene, frames=frames, seed=seed, scale=scale, checkpoint=checkpoint, force=force,
+                   progress=_tqdm_progress,
                    on_start=lambda name: typer.echo(f"-> {name}"))
     _print_stage_table(res["stages"])
     typer.echo(f"{'total':<28}{res['total_s']:>7.1f} s")

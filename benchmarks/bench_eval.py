@@ -25,7 +25,10 @@ from core.pose_errors import THRESHOLD_KEYS  # noqa: E402
 from core.se3 import make_T, rot_axis_angle  # noqa: E402
 
 SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
-NOISE = ((0.0, 0.0), (2.0, 0.01), (5.0, 0.03), (10.0, 0.05))  # (deg, m) applied exactly to every label
+# (deg, m) applied exactly to every label, each clear of the thresholds (a value on a threshold would
+# test float rounding), with the accuracies that must come out at 5deg2cm, 5deg5cm, 10deg5cm, 10deg10cm
+NOISE = (((0.0, 0.0), (1, 1, 1, 1)), ((3.0, 0.015), (1, 1, 1, 1)), ((4.0, 0.03), (0, 1, 1, 1)),
+         ((8.0, 0.04), (0, 0, 1, 1)), ((8.0, 0.07), (0, 0, 0, 1)), ((15.0, 0.12), (0, 0, 0, 0)))
 
 
 def scorer_check(labels: dict, rng) -> list[dict]:
@@ -35,7 +38,7 @@ def scorer_check(labels: dict, rng) -> list[dict]:
     from eval.scoring import score_frames, summarize_scores, visible_frames
 
     out = []
-    for deg, m in NOISE:
+    for (deg, m), expected in NOISE:
         preds = {}
         for name, lab in labels.items():
             per = {}
@@ -51,7 +54,8 @@ def scorer_check(labels: dict, rng) -> list[dict]:
         s = summarize_scores(rows, missing)
         r = np.array([x["rot_err_deg"] for x in rows])
         t = np.array([x["trans_err_m"] for x in rows])
-        out.append({"deg": deg, "m": m, "n": len(rows), "rot_err_min_deg": float(r.min()), "rot_err_max_deg": float(r.max()),
+        out.append({"deg": deg, "m": m, "n": len(rows), "classes": sorted({x["class"] for x in rows}),
+                    "expected": dict(zip(THRESHOLD_KEYS, map(float, expected))), "rot_err_min_deg": float(r.min()), "rot_err_max_deg": float(r.max()),
                     "trans_err_min_m": float(t.min()), "trans_err_max_m": float(t.max()),
                     **{k: s["overall"][k] for k in THRESHOLD_KEYS}})
     return out
@@ -72,7 +76,7 @@ def pooled(results: list[dict], key: str) -> dict:
     return summarize_scores(rows, missing)
 
 
-def one_session(work: Path, scene: str, seed: int, frames: int, scale: float) -> dict:
+def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, checkpoint=None) -> dict:
     from eval.demo import run_demo
     from eval.scoring import score_frames
     from eval.truth import truth_labels
@@ -80,7 +84,7 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float) ->
     tag = f"{scene}-s{seed}-f{frames}-x{scale:g}"
     t0 = time.perf_counter()
     try:
-        res = run_demo(work / tag, scene=scene, frames=frames, seed=seed, scale=scale)
+        res = run_demo(work / tag, scene=scene, frames=frames, seed=seed, scale=scale, checkpoint=checkpoint)
     except ToolkitError as e:
         return {"tag": tag, "scene": scene, "seed": seed, "error": str(e), "time_s": time.perf_counter() - t0}
     vt = res["scores_vs_truth"]
@@ -110,6 +114,7 @@ def main():
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "bench_eval")
     ap.add_argument("--fresh", action="store_true", help="delete the kept sessions first")
     ap.add_argument("--no-demo", action="store_true", help="skip timing the demo")
+    ap.add_argument("--checkpoint", type=Path, default=None, help="a SAFAG checkpoint (default: the bundled one)")
     ap.add_argument("--prepare", action="store_true", help="only bring the sessions up to their labels (no model), then stop")
     a = ap.parse_args()
     seeds = [int(s) for s in (a.seeds or ("0" if a.quick else "0,1")).split(",")]
@@ -137,7 +142,7 @@ def main():
         for scene in a.scenes.split(","):
             print(f"[bench_eval] {scene} seed {seed} ({frames} frames, scale {scale:g})", flush=True)
             try:
-                results.append(one_session(a.work, scene, seed, frames, scale))
+                results.append(one_session(a.work, scene, seed, frames, scale, a.checkpoint))
             except Exception:  # a crash in one session is reported, not hidden, and the rest still run
                 results.append({"tag": f"{scene}-s{seed}", "scene": scene, "seed": seed, "error": traceback.format_exc(limit=3)})
     ok = [r for r in results if "error" not in r]
@@ -147,7 +152,9 @@ def main():
         import eval as evaluation
         from core.session import Session
 
-        check = scorer_check(evaluation.load_labels(Session.load(a.work / ok[0]["tag"])), np.random.default_rng(0))
+        all_labels = {f"{r['tag']}/{n}": lab for r in ok
+                      for n, lab in evaluation.load_labels(Session.load(a.work / r["tag"])).items()}
+        check = scorer_check(all_labels, np.random.default_rng(0))
 
     demo = None
     if not a.no_demo:
@@ -158,12 +165,12 @@ def main():
             shutil.rmtree(d)
         t0 = time.perf_counter()
         try:
-            r = run_demo(d)
+            r = run_demo(d, checkpoint=a.checkpoint)
             demo = {"total_s": time.perf_counter() - t0, "stages": [{k: v for k, v in s.items() if k != "result"} for s in r["stages"]]}
         except ToolkitError as e:
             demo = {"error": str(e), "total_s": time.perf_counter() - t0}
 
-    md = [f"Bundled SAFAG checkpoint; synthetic scans ({frames} frames at {scale:g}x the L515's resolution, seeds {seeds}) "
+    md = [f"{'SAFAG checkpoint ' + str(a.checkpoint) if a.checkpoint else 'Bundled SAFAG checkpoint'}; synthetic scans ({frames} frames at {scale:g}x the L515's resolution, seeds {seeds}) "
           "of every scene type, each "
           "through the whole pipeline (recon, gt object from the reference mesh, gt parts from the scan's GAPartNet "
           "annotation, gt labels, eval). The same predictions are scored against the pipeline's labels and against "
@@ -193,15 +200,16 @@ def main():
         md.append(f"| {r['tag']} | {len(r['label_errors'].get('per_part', {}))} | {o.get('rot_err_median_deg', float('nan')):.2f} | "
                   f"{10 * o.get('trans_err_median_cm', float('nan')):.1f} | {r['scores']['summary']['overall'].get('n_flagged', 0)} | {r['time_s']:.0f} |")
     if check:
-        md += ["", f"Scorer check on the labels of {ok[0]['tag']}: the labels scored as predictions, then turned by exactly "
-               "the angle (about an axis perpendicular to the part's z, so every symmetry type sees the full angle) and "
-               "moved by exactly the distance:", "",
+        md += ["", f"Scorer check on the labels of every session above ({', '.join(check[0]['classes'])}): the labels "
+               "scored as predictions, then turned by exactly the angle (about an axis perpendicular to the part's z, "
+               "so every symmetry type sees the full angle) and moved by exactly the distance. Accuracies as measured "
+               "(expected in brackets):", "",
                "| applied | part-frames | rot err min..max (deg) | trans err min..max (mm) | 5deg2cm | 5deg5cm | 10deg5cm | 10deg10cm |",
                "|---|---|---|---|---|---|---|---|"]
         for c in check:
             md.append(f"| {c['deg']:g} deg, {100 * c['m']:g} cm | {c['n']} | {c['rot_err_min_deg']:.4f}..{c['rot_err_max_deg']:.4f} | "
                       f"{1000 * c['trans_err_min_m']:.4f}..{1000 * c['trans_err_max_m']:.4f} | "
-                      + " | ".join(f"{100 * c[k]:.0f}%" for k in THRESHOLD_KEYS) + " |")
+                      + " | ".join(f"{100 * c[k]:.0f}% ({100 * c['expected'][k]:.0f}%)" for k in THRESHOLD_KEYS) + " |")
     if demo:
         md += ["", "`python cli.py demo` from scratch (drawer_cabinet, 120 frames):", ""]
         if "error" in demo:

@@ -54,7 +54,7 @@ def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 
 
 def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES, seed: int = 0,
              scale: float = DEFAULT_SCALE,
-             force: bool = False, progress=None, on_start=None, skip_eval: bool = False) -> dict:
+             checkpoint=None, force: bool = False, progress=None, on_start=None, skip_eval: bool = False) -> dict:
     """Capture (if not current), then `run` with the scene's parts. Returns {"stages": per-stage
     results, "total_s", "label_errors": labels vs truth, "scores", "report"}."""
     from .truth import label_errors, scores_against_truth
@@ -65,7 +65,7 @@ def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES
     t0 = time.perf_counter()
     stages = run_stages([capture_stage(out, scene, frames, seed, scale)], force=force, on_start=on_start)
     parts = parts_from_annotation(out)
-    stages += pipeline.run(out, out / REFERENCE, parts, force=force, progress=progress,
+    stages += pipeline.run(out, out / REFERENCE, parts, checkpoint=checkpoint, force=force, progress=progress,
                            on_start=on_start, skip_eval=skip_eval)
     total = time.perf_counter() - t0
     if skip_eval:
