@@ -34,6 +34,8 @@ SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
 SEEDS = (7101, 7202, 7303)  # not used by any test
 PERTURB_DEG = (1.0, 2.0, 5.0)
 PERTURB_MM = (2.0, 5.0, 10.0)
+LABEL_STRIDE = 3    # label every 3rd frame (40 of 120): the errors are per frame, the cost per frame
+PERTURB_STRIDE = 6  # the perturbation runs label every 6th frame
 
 
 def simulated_object_picks(mesh, T_wo_true, rng, noise_m=0.003):
@@ -94,7 +96,7 @@ def perturbed_residuals(root: Path, T_wo: np.ndarray, centre_o: np.ndarray, rng)
 
     obj_path = root / "gt" / "object.json"
     saved = obj_path.read_bytes()
-    cfg = LabelConfig(write_masks=False, write_bop=False)
+    cfg = LabelConfig(write_masks=False, write_bop=False, frame_stride=PERTURB_STRIDE)
     out = {}
     try:
         for kind, levels in (("deg", (0.0,) + PERTURB_DEG), ("mm", PERTURB_MM)):
@@ -163,8 +165,10 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
     auto = gt_tools.run_object(root, ref_path)
     times["object_auto_s"] = time.perf_counter() - t
     define_parts(root, gt)
+    from gt_tools.config import LabelConfig
+
     t = time.perf_counter()
-    gt_tools.run_labels(root)
+    gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
     times["labels_s"] = time.perf_counter() - t
     errs = label_errors(root, gt)
     vis = [e for e in errs if e["visible_px"] >= 50]
@@ -179,7 +183,7 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
     t = time.perf_counter()
     pk = gt_tools.run_object(root, ref_path, root / "picks_sim.json")
     times["object_picks_s"] = time.perf_counter() - t
-    gt_tools.run_labels(root)
+    gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
     errs_p = label_errors(root, gt)
     rec["picks"] = {"n_picks": len(picks["pairs"]), "suspect": pk["suspect"], "reasons": pk["reasons"],
                     "object": pose_errors(np.asarray(pk["T_wo"]), T_wo_true_recon, "slider_drawer"),
@@ -225,7 +229,8 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
     errors = [r for r in all_recs if "error" in r]
     recs = [r for r in all_recs if "error" not in r]
     lines = [f"Synthetic scans (`capture synth`, resolution scale {args.scale}, "
-             f"{recs[0]['frames']} frames each), real `recon`, then `gt object` / `gt part` / `gt labels`. "
+             f"{recs[0]['frames']} frames each), real `recon`, then `gt object` / `gt part` / `gt labels` "
+             f"(labels of every {LABEL_STRIDE}rd frame; the perturbation runs every {PERTURB_STRIDE}th). "
              "Label errors: every (part, tracked frame) against inv(T_wc) T_wo T_op of the truth, "
              "symmetry-aware rotation error (CONVENTIONS.md). Parts from the GAPartNet annotation.\n"]
     rot = [r for x in recs for r in x["picks"]["rot_deg"]]
@@ -278,7 +283,7 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
             lines.append(f"\nRefused ({len(refused)}): " + "; ".join(f"{p['part']}: {p['error']}" for p in refused))
         lines.append("")
     tk = ["object_auto_s", "object_picks_s", "labels_s", "synth_s", "recon_s"]
-    lines += ["### Time per session (seconds, this machine, shared with other jobs)\n",
+    lines += [f"### Time per session (seconds, this machine, shared with other jobs; labels: every {LABEL_STRIDE}rd frame)\n",
               "| " + " | ".join(tk) + " |", "|---" * len(tk) + "|",
               "| " + " | ".join(f"{np.median([x['times'][k] for x in recs if k in x['times']]):.1f}"
                                 if any(k in x["times"] for x in recs) else "cached" for k in tk) + " |", "",

@@ -73,5 +73,6 @@ class LabelConfig:
     min_visible_px: int = 50         # fewer visible pixels: residual not trusted, not flagged
     box_margin_m: float = 0.003      # box-only parts: triangles with centroid in the box + margin
     mesh_dist_m: float = 0.002       # mesh parts: triangles with centroid within this of the part mesh
+    frame_stride: int = 1            # label every n-th frame (1: all; more for a quick check)
     write_masks: bool = True
     write_bop: bool = True

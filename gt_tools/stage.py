@@ -212,7 +212,7 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
                      "frames": [], "cls": get_class(p["class"])})
     cam, pos = s.depth_camera, frame_positions(s)
     scene_camera, scene_gt, scene_info = {}, {}, {}
-    indices = [i for i in sorted(pos) if i in traj]
+    indices = [i for i in sorted(pos) if i in traj][::max(1, int(cfg.frame_stride))]
     masks_tmp = {}
     for it in info:  # a run interrupted earlier may have left a half-written mask folder
         shutil.rmtree(s.gt_dir / "masks" / f".{it['part']['name']}.new", ignore_errors=True)
