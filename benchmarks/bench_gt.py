@@ -238,7 +238,18 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
     lines += ["### With picks (4-6 simulated clicks, 3 mm error each)\n",
               "| | median | 95th percentile | target (median / p95) |", "|---|---|---|---|",
               f"| rotation (deg) | {np.median(rot):.3f} | {_pct(rot, 95):.3f} | 0.5 / 1.5 |",
-              f"| translation (mm) | {np.median(tr):.2f} | {_pct(tr, 95):.2f} | 2 / 5 |", ""]
+              f"| translation (mm) | {np.median(tr):.2f} | {_pct(tr, 95):.2f} | 2 / 5 |", "",
+              "The label error adds the reconstruction's trajectory error to the object registration's. The "
+              "registration alone (`T_wo` in the recon world against the truth expressed there, per session):\n",
+              "| | median | max |", "|---|---|---|",
+              f"| picks: T_wo rotation (deg) | {np.median([x['picks']['object']['rot_err_deg'] for x in recs]):.3f} | "
+              f"{max(x['picks']['object']['rot_err_deg'] for x in recs):.3f} |",
+              f"| picks: T_wo translation (mm) | {np.median([x['picks']['object']['trans_err_m'] for x in recs]) * 1000:.2f} | "
+              f"{max(x['picks']['object']['trans_err_m'] for x in recs) * 1000:.2f} |",
+              f"| automatic: T_wo rotation (deg) | {np.median([x['auto']['object']['rot_err_deg'] for x in recs]):.3f} | "
+              f"{max(x['auto']['object']['rot_err_deg'] for x in recs):.3f} |",
+              f"| automatic: T_wo translation (mm) | {np.median([x['auto']['object']['trans_err_m'] for x in recs]) * 1000:.2f} | "
+              f"{max(x['auto']['object']['trans_err_m'] for x in recs) * 1000:.2f} |", ""]
     lines += ["### Per session\n",
               "| scene | seed | auto: median rot (deg) / trans (mm) | auto success | flagged by the tool | picks: median rot / trans | picks p95 rot / trans |",
               "|---|---|---|---|---|---|---|"]
