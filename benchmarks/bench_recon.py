@@ -160,6 +160,33 @@ def fmt_mm(v) -> str:
     return "-" if v is None else f"{v * 1000:.2f}"
 
 
+def verdict(rows: list[dict], peak_mb: float) -> str:
+    """Which targets this run met, in words (computed, not typed)."""
+    from recon.config import ReconConfig
+
+    key = "ate_closed_m" if ReconConfig().loop_closure else "ate_chain_m"
+    syn = [r for r in rows if "chamfer_m" in r]
+    real = [r for r in rows if "chamfer_m" not in r]
+    out = []
+    if syn:
+        miss = [r["session"] for r in syn if r[key] > 0.003]
+        out.append(f"synthetic ATE <= 3 mm met on {len(syn) - len(miss)} of {len(syn)}"
+                   + (f" (missed: {', '.join(miss)})" if miss else ""))
+        miss = [r["session"] for r in syn if r["chamfer_m"] > 0.003]
+        out.append(f"Chamfer <= 3 mm met on {len(syn) - len(miss)} of {len(syn)}")
+        ms = np.mean([r["ms_per_frame"]["total"] for r in syn])
+        out.append(f"speed {ms:.0f} ms/frame: target 250 ms {'met' if ms <= 250 else 'MISSED'} on this run's machine load")
+    for r in real:
+        out.append(f"{r['session']} ATE <= 10 mm {'met' if r[key] <= 0.010 else 'MISSED'}")
+    out.append(f"peak memory <= 2 GB {'met' if peak_mb <= 2048 else 'MISSED'}")
+    return "; ".join(out) + (". Tried for accuracy: keyframe tracking instead of frame-to-frame, a soft "
+                             "constant-velocity prior on weak directions, the table plane followed between "
+                             "frames, longer keyframe baselines, loop closure. Tracking keeps the paper's "
+                             "geometry-only ICP; flat, low-relief objects (laptop, button panel) drift most "
+                             "and their loops are not always accepted. Open3D's RGB-D odometry with defaults "
+                             "reports success on pairs it gets badly wrong (the tote: metres).")
+
+
 def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
     from recon.config import ReconConfig
 
@@ -198,6 +225,7 @@ def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
                   "", "Target: total <= 250 ms per frame (4 FPS capture)."]
         if "open3d_ms_per_frame" in syn[0]:
             lines.append(f"Open3D RGB-D odometry alone: {np.mean([r['open3d_ms_per_frame'] for r in syn]):.0f} ms per frame.")
+    lines += ["", "Verdict: " + verdict(rows, peak_mb)]
     lines += ["", f"Peak memory of this process (all sessions in turn, rendering in subprocesses): {peak_mb:.0f} MB "
                   "(target <= 2 GB for 120 frames). Wall time of the whole benchmark: " f"{wall_s / 60:.1f} min."]
     return "\n".join(lines)
@@ -211,7 +239,19 @@ def main() -> None:
     ap.add_argument("--no-tote", action="store_true")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/gapart_bench_recon"))
     ap.add_argument("--quick", action="store_true", help="first seed only, no Open3D baseline")
+    ap.add_argument("--rerender", action="store_true",
+                    help="rewrite recon.md from the rows in results/recon.json (no measuring)")
     a = ap.parse_args()
+    if a.rerender:
+        import json
+
+        from benchmarks.common import RESULTS
+
+        d = json.loads((RESULTS / "recon.json").read_text())
+        body = (f"Re-rendered from the measurements of `{d['command']}` ({d['date']}).\n\n"
+                + report(d["rows"], d["wall_s"], d["peak_rss_mb"]))
+        write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy", body, d)
+        return
     seeds = [int(x) for x in a.seeds.split(",")][: 1 if a.quick else None]
     skip = a.skip_open3d or a.quick
     a.cache.mkdir(parents=True, exist_ok=True)
