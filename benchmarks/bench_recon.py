@@ -52,14 +52,14 @@ def open3d_odometry(s) -> list[np.ndarray]:
     keeps the previous pose). Colour is registered to depth first (Open3D assumes it is)."""
     import open3d as o3d
 
-    from recon.fusion import color_in_depth
+    from recon.fusion import ColorToDepth
 
-    cam_d, cam_k, T_kc = s.depth_camera, s.color_camera, s.T_kc
-    intr = cam_d.to_open3d()
+    intr = s.depth_camera.to_open3d()
+    register_color = ColorToDepth(s.depth_camera, s.color_camera, s.T_kc)
 
     def rgbd(i):
         depth_m = s.read_depth_m(i)
-        rgb = color_in_depth(s.read_color(i), depth_m, cam_d, cam_k, T_kc)
+        rgb = register_color(s.read_color(i), depth_m)
         return o3d.geometry.RGBDImage.create_from_color_and_depth(
             o3d.geometry.Image(np.ascontiguousarray(rgb)), o3d.geometry.Image(depth_m), depth_scale=1.0)
 
@@ -130,7 +130,7 @@ def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
     s = Session.load(root)
     cfg = ReconConfig()
     gt = s.gt_T_wc()
-    tracks, tracker, timing = track_session(s, cfg)
+    tracks, tracker, timing, depths = track_session(s, cfg)
     t0 = time.perf_counter()
     closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
     timing["loop_closure"] = time.perf_counter() - t0
@@ -138,7 +138,7 @@ def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
     poses = closed if cfg.loop_closure else chain
     used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
             for T, t in zip(poses, tracks)]
-    mesh, t_fuse = fuse_session(s, poses, used, cfg)
+    mesh, t_fuse = fuse_session(s, poses, used, cfg, depths)
     timing.update(t_fuse)
     out = {"session": root.name, "frames": len(s), "size": f"{s.depth_camera.width_px}x{s.depth_camera.height_px}",
            "tracked": sum(T is not None for T in poses), "fused": int(sum(used)), "loops": len(loops),
@@ -218,8 +218,8 @@ def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
         keys = list(syn[0]["ms_per_frame"])
         lines += ["", "Milliseconds per frame at " + syn[0]["size"] + " (mean over the synthetic sessions; "
                   "preprocess = read + crop + plane + downsample, icp = tracking incl. normals of keyframes and "
-                  "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read depth + colour and "
-                  "register colour, fusion = TSDF integration, mesh_extraction once per scan):", "",
+                  "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read colour and "
+                  "register it to depth (depth is kept from tracking), fusion = TSDF integration, mesh_extraction once per scan):", "",
                   "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
                   "| " + " | ".join(f"{np.mean([r['ms_per_frame'][k] for r in syn]):.1f}" for k in keys) + " |",
                   "", "Target: total <= 250 ms per frame (4 FPS capture)."]
@@ -239,6 +239,9 @@ def main() -> None:
     ap.add_argument("--no-tote", action="store_true")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/gapart_bench_recon"))
     ap.add_argument("--quick", action="store_true", help="first seed only, no Open3D baseline")
+    ap.add_argument("--open3d-from", type=Path, default=None,
+                    help="with --skip-open3d: copy the Open3D baseline (ATE, ms) per session from this earlier "
+                         "recon.json (it does not depend on our code; it takes ~30 of the ~40 minutes)")
     ap.add_argument("--rerender", action="store_true",
                     help="rewrite recon.md from the rows in results/recon.json (no measuring)")
     a = ap.parse_args()
@@ -249,7 +252,7 @@ def main() -> None:
 
         d = json.loads((RESULTS / "recon.json").read_text())
         body = (f"Re-rendered from the measurements of `{d['command']}` ({d['date']}).\n\n"
-                + report(d["rows"], d["wall_s"], d["peak_rss_mb"]))
+                + d.get("note", "") + report(d["rows"], d["wall_s"], d["peak_rss_mb"]))
         write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy", body, d)
         return
     seeds = [int(x) for x in a.seeds.split(",")][: 1 if a.quick else None]
@@ -265,8 +268,20 @@ def main() -> None:
         rows.append(bench_session(tote_session(a.cache), skip, with_mesh=False))
         print(rows[-1], flush=True)
     wall = time.perf_counter() - t0
+    note = ""
+    if a.open3d_from is not None:
+        import json
+
+        old = json.loads(a.open3d_from.read_text())
+        by_name = {r["session"]: r for r in old["rows"]}
+        for r in rows:
+            for k in ("ate_open3d_m", "open3d_ms_per_frame"):
+                if k not in r and k in by_name.get(r["session"], {}):
+                    r[k] = by_name[r["session"]][k]
+        note = (f"Open3D baseline columns copied from the run of {old['date']} (`{old['command']}`); "
+                "everything else measured in this run.\n\n")
     write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy",
-                 report(rows, wall, peak_rss_mb()), {"rows": rows, "wall_s": wall, "peak_rss_mb": peak_rss_mb()})
+                 note + report(rows, wall, peak_rss_mb()), {"rows": rows, "wall_s": wall, "peak_rss_mb": peak_rss_mb(), "note": note})
 
 
 if __name__ == "__main__":

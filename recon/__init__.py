@@ -27,22 +27,27 @@ def _progress(progress, stage: str, done: int, total: int) -> None:
 
 
 def track_session(s: Session, cfg: ReconConfig, progress=None):
-    """Pass 1: read and crop every depth frame, track it. Returns (FrameTrack list, Tracker, timings_s)."""
+    """Pass 1: read and crop every depth frame, track it. Returns (FrameTrack list, Tracker, timings_s,
+    cropped depth per frame). The cropped depth is kept as the session's raw uint16 units (2 bytes a
+    pixel, cropped readings 0) so fusion need not read and crop every PNG a second time."""
     from .odometry import Tracker
     from .preprocess import crop_depth, tracking_cloud
 
     cam = s.depth_camera
+    scale = np.float32(s.depth_scale_m)
     tracker = Tracker(cfg)
-    tracks, t_pre, t_icp = [], 0.0, 0.0
+    tracks, depths, t_pre, t_icp = [], [], 0.0, 0.0
     for i in range(len(s)):
         t0 = time.perf_counter()
-        depth_m = crop_depth(s.read_depth_m(i), cam, cfg)
+        raw = s.read_depth_raw(i)
+        depth_m = crop_depth(raw.astype(np.float32) * scale, cam, cfg)
+        depths.append(np.where(depth_m > 0, raw, np.uint16(0)))
         cloud = tracking_cloud(depth_m, cam, cfg, tracker.plane_hint(i))
         t1 = time.perf_counter()
         tracks.append(tracker.track(i, cloud))
         t_pre, t_icp = t_pre + t1 - t0, t_icp + time.perf_counter() - t1
         _progress(progress, "tracking", i + 1, len(s))
-    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}
+    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}, depths
 
 
 def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
@@ -63,19 +68,20 @@ def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
     return poses, loops
 
 
-def fuse_session(s: Session, poses, used, cfg: ReconConfig, progress=None):
-    """Pass 2: integrate every frame marked ``used`` at its pose. Returns (mesh, timings_s)."""
-    from .fusion import TSDFFusion, color_in_depth
-    from .preprocess import crop_depth
+def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=None):
+    """Pass 2: integrate every frame marked ``used`` at its pose; ``depths`` are the cropped raw depth
+    images from ``track_session``. Returns (mesh, timings_s)."""
+    from .fusion import ColorToDepth, TSDFFusion
 
-    cam_d, cam_k, T_kc = s.depth_camera, s.color_camera, s.T_kc
-    fusion = TSDFFusion(cam_d, cfg)
+    register_color = ColorToDepth(s.depth_camera, s.color_camera, s.T_kc)
+    scale = np.float32(s.depth_scale_m)
+    fusion = TSDFFusion(s.depth_camera, cfg)
     t_read, t_fuse = 0.0, 0.0
     for i in range(len(s)):
         if used[i]:
             t0 = time.perf_counter()
-            depth_m = crop_depth(s.read_depth_m(i), cam_d, cfg)
-            rgb = color_in_depth(s.read_color(i), depth_m, cam_d, cam_k, T_kc)
+            depth_m = depths[i].astype(np.float32) * scale  # same values crop_depth gave in pass 1
+            rgb = register_color(s.read_color(i), depth_m)
             t1 = time.perf_counter()
             fusion.integrate(depth_m, rgb, poses[i])
             t_read, t_fuse = t_read + t1 - t0, t_fuse + time.perf_counter() - t1
@@ -98,7 +104,7 @@ def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
     if len(s) == 0:
         raise ToolkitError(f"{s.json_path}: the session has no frames; capture some first")
     n = len(s)
-    tracks, tracker, timing = track_session(s, cfg, progress)
+    tracks, tracker, timing, depths = track_session(s, cfg, progress)
     t0 = time.perf_counter()
     poses, loops = poses_after_loop_closure(tracks, tracker, cfg)
     timing["loop_closure"] = time.perf_counter() - t0
@@ -127,7 +133,7 @@ def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
         raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused; "
                            f"see dropped_reason in {out_dir / 'trajectory.json'} and loosen the crop "
                            f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
-    mesh, t_fuse = fuse_session(s, poses, used, cfg, progress)
+    mesh, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
     timing.update(t_fuse)
     summary["timing_s"] = timing
     summary["mesh_vertices"] = len(mesh.vertices)

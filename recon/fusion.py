@@ -13,31 +13,58 @@ from core.se3 import inv_T
 from .config import ReconConfig
 
 
+class ColorToDepth:
+    """Registers colour images to the depth camera (state: per-pixel rays of the depth camera
+    already rotated into the colour camera, so a frame costs a few array operations and one remap).
+
+    A depth pixel (u, v) with depth z is the point z * r(u, v), r = [(u-cx)/fx, (v-cy)/fy, 1]; in the
+    colour camera it is z * (R_kc r) + t_kc, so only R_kc r depends on the pixel and is computed once."""
+
+    def __init__(self, cam_d: PinholeCamera, cam_k: PinholeCamera, T_kc: np.ndarray):
+        self.cam_k = cam_k
+        self.identity = bool(np.allclose(T_kc, np.eye(4), atol=1e-9) and cam_k == cam_d)
+        u = (np.arange(cam_d.width_px, dtype=np.float64) - cam_d.cx_px) / cam_d.fx_px
+        v = (np.arange(cam_d.height_px, dtype=np.float64) - cam_d.cy_px) / cam_d.fy_px
+        R = np.asarray(T_kc, dtype=np.float64)[:3, :3]
+        # (3, H, W): R @ [u, v, 1] per pixel
+        self.ray_k = (R[:, 0, None, None] * u[None, None, :] + R[:, 1, None, None] * v[None, :, None]
+                      + R[:, 2, None, None]).astype(np.float32)
+        self.t_k = np.asarray(T_kc, dtype=np.float32)[:3, 3]
+
+    def __call__(self, color_bgr: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB, one value per depth pixel of the (H, W) depth in metres (bilinear);
+        pixels without depth or outside the colour image are black. Occlusion between the two
+        viewpoints is not handled (the cameras of one device sit centimetres apart)."""
+        if self.identity:
+            return cv2.cvtColor(color_bgr, cv2.COLOR_BGR2RGB)
+        z = np.asarray(depth_m, dtype=np.float32)
+        k, t, ray = self.cam_k, self.t_k, self.ray_k
+        hole = z <= 0  # no reading: sample outside the image (black); depth >= 0.15 m keeps zk > 0
+        zk = z * ray[2]
+        zk += t[2]
+        np.copyto(zk, np.float32(1.0), where=hole)
+        inv = np.float32(1.0) / zk
+        # in-place float32 steps: this runs for every frame at full resolution
+        map_u = z * ray[0]
+        map_u += t[0]
+        map_u *= inv
+        map_u *= np.float32(k.fx_px)
+        map_u += np.float32(k.cx_px)
+        map_v = z * ray[1]
+        map_v += t[1]
+        map_v *= inv
+        map_v *= np.float32(k.fy_px)
+        map_v += np.float32(k.cy_px)
+        np.copyto(map_u, np.float32(-1e4), where=hole)
+        out = cv2.remap(color_bgr, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return cv2.cvtColor(out, cv2.COLOR_BGR2RGB)
+
+
 def color_in_depth(color_bgr: np.ndarray, depth_m: np.ndarray, cam_d: PinholeCamera,
                    cam_k: PinholeCamera, T_kc: np.ndarray) -> np.ndarray:
-    """Colour registered to the depth camera: (H, W, 3) uint8 RGB, one value per depth pixel.
-
-    Each depth pixel with a reading is moved into the colour camera by ``T_kc`` and sampled there
-    (bilinear); pixels without depth or outside the colour image are black. Occlusion between the two
-    viewpoints is not handled (the cameras of one device sit centimetres apart)."""
-    rgb = cv2.cvtColor(color_bgr, cv2.COLOR_BGR2RGB)
-    if np.allclose(T_kc, np.eye(4), atol=1e-9) and cam_k == cam_d:
-        return rgb
-    h, w = depth_m.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    z = depth_m.astype(np.float32)
-    x = (u - cam_d.cx_px) / cam_d.fx_px * z
-    y = (v - cam_d.cy_px) / cam_d.fy_px * z
-    R, t = T_kc[:3, :3].astype(np.float32), T_kc[:3, 3].astype(np.float32)
-    xk = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
-    yk = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
-    zk = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        map_u = np.where(zk > 0, cam_k.fx_px * xk / zk + cam_k.cx_px, -1).astype(np.float32)
-        map_v = np.where(zk > 0, cam_k.fy_px * yk / zk + cam_k.cy_px, -1).astype(np.float32)
-    out = cv2.remap(rgb, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    out[z <= 0] = 0
-    return out
+    """Colour registered to the depth camera, (H, W, 3) uint8 RGB (one-off form of ``ColorToDepth``;
+    build that once per session when registering many frames)."""
+    return ColorToDepth(cam_d, cam_k, T_kc)(color_bgr, depth_m)
 
 
 class TSDFFusion:

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
+from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 import cli
@@ -20,7 +21,7 @@ from core.session import Session
 from recon import poses_after_loop_closure, run, track_session
 from recon.config import ReconConfig
 from recon.evaluate import ate, chamfer_m
-from recon.fusion import color_in_depth
+from recon.fusion import ColorToDepth, color_in_depth
 from recon.odometry import constrain_weak_directions, point_to_plane_hessian
 
 runner = CliRunner()
@@ -92,7 +93,7 @@ def test_loop_closure_corrects_the_orbit(synth):
     root, _ = synth
     s = Session.load(root)
     cfg = ReconConfig()
-    tracks, tracker, _ = track_session(s, cfg)
+    tracks, tracker, _, _ = track_session(s, cfg)
     chain, _ = poses_after_loop_closure(tracks, tracker, ReconConfig(loop_closure=False))
     closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
     assert loops and all(j - i >= cfg.loop_min_gap for i, j in (lp["keyframes"] for lp in loops))
@@ -165,6 +166,30 @@ def test_color_registered_to_depth():
     u = 20
     assert rgb[10, u, 1] == color[10, u - 5, 1]  # shifted by fx * 0.1 / 1 m = 5 px
     assert (rgb[:, :5] == 0).all()  # outside the colour image: black
+
+
+def test_color_registration_matches_projection():
+    """Different intrinsics and sizes, a rotated and shifted colour camera, uneven depth with holes:
+    each registered pixel samples the colour camera where core.camera projects its 3D point. The colour
+    image encodes its own coordinates (R = 3 u, G = 3 v), so the sample tells where it was taken."""
+    cam_d = PinholeCamera(64, 48, 50.0, 52.0, 30.0, 25.0)
+    cam_k = PinholeCamera(80, 60, 60.0, 61.0, 41.0, 28.0)
+    rng = np.random.default_rng(0)
+    depth = (0.6 + 0.3 * rng.random((48, 64))).astype(np.float32)
+    depth[rng.random((48, 64)) < 0.2] = 0.0
+    T_kc = make_T(Rotation.from_euler("xyz", [2.0, -3.0, 1.5], degrees=True).as_matrix(), [0.015, -0.01, 0.004])
+    vk, uk = np.mgrid[0:60, 0:80]
+    color = np.zeros((60, 80, 3), np.uint8)
+    color[..., 2], color[..., 1] = 3 * uk, 3 * vk  # BGR: red = 3 u, green = 3 v
+    rgb = ColorToDepth(cam_d, cam_k, T_kc)(color, depth)
+    pts_c, pix = cam_d.back_project(depth)
+    uv, _ = cam_k.project(transform_points(T_kc, pts_c))
+    inside = (uv[:, 0] > 1) & (uv[:, 0] < 78) & (uv[:, 1] > 1) & (uv[:, 1] < 58)
+    got = rgb[pix[inside, 1], pix[inside, 0], :2].astype(float) / 3.0
+    assert inside.sum() > 1000
+    assert np.abs(got - uv[inside]).max() < 0.5  # bilinear of a linear ramp, uint8 steps of 1/3 px
+    assert (rgb[depth == 0] == 0).all()  # no reading: black
+    assert np.array_equal(rgb, color_in_depth(color, depth, cam_d, cam_k, T_kc))
 
 
 def _cli(*args):
