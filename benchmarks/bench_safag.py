@@ -70,16 +70,27 @@ def main_tables(per_class: int, seconds: float) -> tuple:
     return "\n\n".join(md), out
 
 
-def ablations(steps: int, per_class: int, variants=None) -> tuple:
-    import torch
+def ablations(steps: int, per_class: int, variants=None, merge: bool = False) -> tuple:
+    """Train each variant for ``steps`` steps (equal budget) and score it on the seen test subset.
+    ``merge`` keeps earlier results of the same budget from benchmarks/results/safag_ablations.json
+    (each row says which command measured it), so the set can be completed over several runs."""
+    import json
 
+    from benchmarks.common import RESULTS, command_line
     from safag import evaluate, train
     from safag.checkpoint import load_checkpoint
     from safag.config import SafagConfig, TrainConfig
     from safag.data import DATA_DIR, default_test_path, load_npz
 
     test = _subset(load_npz(default_test_path("seen")), per_class)
-    rows, data = [], {}
+    budget = {"steps": steps, "model": {k: list(v) if isinstance(v, tuple) else v for k, v in ABLATION_MODEL.items()},
+              "test_per_class": per_class}
+    data = {}
+    prev = RESULTS / "safag_ablations.json"
+    if merge and prev.is_file():
+        old = json.loads(prev.read_text())
+        if old.get("budget") == budget:
+            data = old["variants"]
     tcfg = TrainConfig(steps=steps, batch_size=16, warmup_axis_steps=max(1, steps // 8), ckpt_every=10 ** 9)
     for i, (name, over) in enumerate(ABLATIONS):
         if variants is not None and i not in variants:
@@ -91,23 +102,57 @@ def ablations(steps: int, per_class: int, variants=None) -> tuple:
             secs = time.perf_counter() - t0
             model, _ = load_checkpoint(Path(tmp) / "run" / "safag.pt")
         T, axis = evaluate.predict_dataset(model, test)
-        m = evaluate.score(T, test, axis)["mean"]
-        rows.append(f"| {name} | {m['rot_err_deg']:.2f} | {m['rot_err_safag_deg']:.2f} | {m['trans_err_cm']:.2f} | "
-                    f"{100 * m['acc_10deg10cm']:.1f}% | {secs:.0f} |")
-        data[name] = {"override": over, "mean": m, "train_s": secs}
-        print(rows[-1], flush=True)
+        data[name] = {"override": over, "mean": evaluate.score(T, test, axis)["mean"], "train_s": secs,
+                      "command": command_line()}
+        print(name, data[name]["mean"]["rot_err_deg"], flush=True)
+    rows = []
+    for name, _ in ABLATIONS:
+        if name in data:
+            m, secs = data[name]["mean"], data[name]["train_s"]
+            rows.append(f"| {name} | {m['rot_err_deg']:.2f} | {m['rot_err_safag_deg']:.2f} | {m['trans_err_cm']:.2f} | "
+                        f"{100 * m['acc_10deg10cm']:.1f}% | {secs:.0f} |")
     md = (f"Equal budget: {steps} steps x batch 16 each, model {ABLATION_MODEL}, trained on train_seen, scored on "
-          f"{per_class} seen test samples per class.\n\n"
+          f"{per_class} seen test samples per class. At this budget differences of a few degrees are within "
+          "run-to-run noise.\n\n"
           "| variant | rot (deg) | rot SAFAG (deg) | trans (cm) | 10deg10cm | train (s) |\n|---|---|---|---|---|---|\n"
           + "\n".join(rows))
     if ABLATIONS[0][0] in data and ABLATIONS[1][0] in data:
         full, plain = data[ABLATIONS[0][0]]["mean"]["rot_err_deg"], data[ABLATIONS[1][0]]["mean"]["rot_err_deg"]
         md += (f"\n\nSymmetry-aware design vs plain loss: mean rotation error {full:.2f} vs {plain:.2f} deg "
                f"({100 * (full - plain) / plain:+.1f}%; the paper: -79.9% on seen).")
-    skipped = [n for i, (n, _) in enumerate(ABLATIONS) if variants is not None and i not in variants]
-    if skipped:
-        md += "\n\nNot run this time (the script runs them with --variants): " + "; ".join(skipped) + "."
-    return md, {"steps": steps, "model": ABLATION_MODEL, "variants": data}
+    missing = [n for n, _ in ABLATIONS if n not in data]
+    if missing:
+        md += "\n\nNot run yet (the script runs them with --variants): " + "; ".join(missing) + "."
+    cmds = sorted({v.get("command", "") for v in data.values()} - {""})
+    if len(cmds) > 1:
+        md += "\n\nRows measured by: " + "; ".join(f"`{c}`" for c in cmds) + "."
+    return md, {"budget": budget, "variants": data}
+
+
+def curve(paths, per_class: int) -> tuple:
+    """Mean test errors of intermediate training checkpoints (how much more training helps)."""
+    from safag import evaluate
+    from safag.checkpoint import read_checkpoint, load_checkpoint
+    from safag.data import default_test_path, load_npz
+
+    rows, data = [], []
+    for p in paths:
+        ck = read_checkpoint(p)
+        step = ck.get("train", {}).get("step", ck.get("meta", {}).get("steps"))
+        secs = ck.get("train", {}).get("elapsed_s", ck.get("meta", {}).get("train_time_s"))
+        model, _ = load_checkpoint(p)
+        r = {}
+        for split in ("seen", "unseen"):
+            d = _subset(load_npz(default_test_path(split)), per_class)
+            T, axis = evaluate.predict_dataset(model, d)
+            r[split] = evaluate.score(T, d, axis)["mean"]
+        data.append({"checkpoint": str(p), "step": step, "train_s": secs, **r})
+        rows.append(f"| {step} | {secs / 3600:.2f} | {r['seen']['rot_err_deg']:.2f} | {r['unseen']['rot_err_deg']:.2f} | "
+                    f"{r['seen']['trans_err_cm']:.2f} | {r['unseen']['trans_err_cm']:.2f} |")
+    md = (f"Intermediate checkpoints of the bundled run, {per_class} test samples per class and split.\n\n"
+          "| step | train (h) | rot seen (deg) | rot unseen (deg) | trans seen (cm) | trans unseen (cm) |\n"
+          "|---|---|---|---|---|---|\n" + "\n".join(rows))
+    return md, {"points": data}
 
 
 def main():
@@ -117,6 +162,8 @@ def main():
     ap.add_argument("--ablation-test-per-class", type=int, default=20)
     ap.add_argument("--variants", type=str, default="", help="comma-separated ablation indices (default all): "
                     + ", ".join(f"{i} = {n}" for i, (n, _) in enumerate(ABLATIONS)))
+    ap.add_argument("--merge", action="store_true", help="keep earlier ablation rows of the same budget")
+    ap.add_argument("--curve", nargs="*", default=[], help="training checkpoints to score (error vs steps)")
     ap.add_argument("--skip-tables", action="store_true")
     args = ap.parse_args()
     import torch
@@ -127,10 +174,13 @@ def main():
         md, data = main_tables(10 if args.quick else 10 ** 6, 1.0 if args.quick else 5.0)
         md += f"\n\nBenchmark runtime {time.perf_counter() - t0:.0f} s, peak RSS {peak_rss_mb():.0f} MB."
         print(write_result("safag", "SAFAG part pose model (synthetic test splits)", md, data))
+    if args.curve:
+        md, data = curve(args.curve, 10)
+        print(write_result("safag_curve", "SAFAG bundled run: error vs training steps", md, data))
     if args.ablations:
         t1 = time.perf_counter()
         variants = [int(v) for v in args.variants.split(",")] if args.variants else None
-        md, data = ablations(args.ablations, args.ablation_test_per_class, variants)
+        md, data = ablations(args.ablations, args.ablation_test_per_class, variants, args.merge)
         md += f"\n\nAblation runtime {time.perf_counter() - t1:.0f} s."
         print(write_result("safag_ablations", "SAFAG ablations (short equal-budget runs)", md, data))
 

@@ -32,7 +32,7 @@ def soft_min(d: torch.Tensor, beta: float, log_w: torch.Tensor | None = None) ->
 
 def axis_equivalents(n_p: torch.Tensor, n_eq: int) -> torch.Tensor:
     """Rotations 2 pi k / n_eq about part-frame axes n_p (B, 3) -> (B, n_eq, 3, 3)."""
-    ang = torch.arange(n_eq, dtype=n_p.dtype) * (2 * math.pi / n_eq)
+    ang = torch.arange(n_eq, dtype=n_p.dtype, device=n_p.device) * (2 * math.pi / n_eq)
     return axis_angle_R(n_p[:, None].expand(-1, n_eq, -1), ang[None].expand(n_p.shape[0], -1))
 
 
@@ -64,10 +64,10 @@ def mirror_loss(R_pred, R_gt, normals, pair_scores, beta: float = 10.0) -> torch
     the score of the plane pair whose composition rotates about column k. Equivalents: identity
     (weight 1) and pi about each n_k (weight pair_scores[:, k]). Returns (B,[K])."""
     B = R_gt.shape[0]
-    Q = torch.cat([torch.eye(3, dtype=R_gt.dtype).expand(B, 1, 3, 3),
-                   axis_angle_R(normals.transpose(1, 2), torch.full((B, 3), math.pi, dtype=R_gt.dtype))], 1)
+    Q = torch.cat([torch.eye(3, dtype=R_gt.dtype, device=R_gt.device).expand(B, 1, 3, 3),
+                   axis_angle_R(normals.transpose(1, 2), torch.full((B, 3), math.pi, dtype=R_gt.dtype, device=R_gt.device))], 1)
     R_eq = R_gt[:, None] @ Q
-    log_w = torch.cat([torch.zeros(B, 1, dtype=R_gt.dtype), torch.log(pair_scores.clamp(min=1e-6))], 1)
+    log_w = torch.cat([torch.zeros(B, 1, dtype=R_gt.dtype, device=R_gt.device), torch.log(pair_scores.clamp(min=1e-6))], 1)
     ref = soft_min(rot_dist(R_gt[:, None], R_eq), beta, log_w)
     d = _rel_dists(R_pred, R_eq)
     s = soft_min(d, beta, log_w[:, None] if d.dim() == 3 else log_w)
@@ -101,7 +101,7 @@ def pair_scores_from_chamfer(ch: torch.Tensor, tau: float) -> torch.Tensor:
 def warmup_best_axis(R_pred, R_gt, cfg) -> torch.Tensor:
     """Warm-up for axis classes: try x, y and z as the axis and keep the best. (B,) index."""
     B = R_gt.shape[0]
-    per_axis = torch.stack([axis_loss(R_pred, R_gt, AXES[k].to(R_gt.dtype).expand(B, 3), cfg.n_eq, cfg.beta)
+    per_axis = torch.stack([axis_loss(R_pred, R_gt, AXES[k].to(R_gt).expand(B, 3), cfg.n_eq, cfg.beta)
                             for k in range(3)], dim=-1)
     return per_axis.argmin(-1)
 
@@ -149,7 +149,7 @@ def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int) -> t
     warm = cfg.symmetry_aware and step < tcfg.warmup_axis_steps
     if warm:
         best_axis = warmup_best_axis(out["R_cp"].detach(), R_gt, cfg)
-        axis_n = AXES.to(R_gt.dtype)[best_axis]
+        axis_n = AXES.to(R_gt)[best_axis]
     else:
         axis_n = out["axis_pi"]
     l_rot = symmetric_rotation_loss(out["R_cp"], R_gt, sym, axis_n, normals, pairs, cfg)
@@ -161,8 +161,8 @@ def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int) -> t
     l_t = translation_loss(out["t_cp"], t_gt, scale)
     is_axis, is_mirror = (sym == 1).float(), (sym == 2).float()
     l_axis = (F.cross_entropy(out["axis_logits"], best_axis, reduction="none") * is_axis).sum() / is_axis.sum().clamp(min=1) \
-        if warm else torch.zeros(())
-    l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / is_mirror.sum().clamp(min=1) if cfg.symmetry_aware else torch.zeros(())
+        if warm else torch.zeros((), device=R_gt.device)
+    l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / is_mirror.sum().clamp(min=1) if cfg.symmetry_aware else torch.zeros((), device=R_gt.device)
     loss = (l_rot.mean() + tcfg.w_wta * l_wta.mean() + tcfg.w_score * l_score + tcfg.w_expect * l_expect.mean()
             + tcfg.w_div * l_div
             + tcfg.w_trans * l_t.mean() + l_axis + tcfg.w_chamfer * l_ch)

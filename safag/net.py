@@ -173,7 +173,7 @@ def candidate_stats(q: torch.Tensor):
     cos2 = ((qa * qbar[:, None]).sum(-1) ** 2).mean(1, keepdim=True)
     with torch.no_grad():
         C = r.transpose(1, 2) @ r / r.shape[1]
-        ev, V = torch.linalg.eigh(C.double() + 1e-12 * torch.eye(3, dtype=torch.float64))
+        ev, V = torch.linalg.eigh(C.double() + 1e-12 * torch.eye(3, dtype=torch.float64, device=C.device))
         ev, V = ev.flip(-1).float(), V.flip(-1).float()
         big = V.abs().argmax(dim=1, keepdim=True)
         V = V * torch.where(torch.gather(V, 1, big) < 0, -1.0, 1.0)
@@ -206,7 +206,7 @@ class SAFAG(nn.Module):
         if self.cfg.pca_canonical:  # the camera sits at the origin: the view direction is -centroid
             R_ca = pca_frame(x, -centroid / centroid.norm(dim=-1, keepdim=True).clamp(min=1e-9))
         else:
-            R_ca = torch.eye(3, dtype=x.dtype).expand(x.shape[0], 3, 3)
+            R_ca = torch.eye(3, dtype=x.dtype, device=x.device).expand(x.shape[0], 3, 3)
         return x @ R_ca, R_ca, centroid, scale
 
     def forward(self, pts_c: torch.Tensor, cls_idx: torch.Tensor) -> dict:
@@ -222,7 +222,7 @@ class SAFAG(nn.Module):
         g = self.backbone(x)
         h = F.relu(self.embed(torch.cat([g, F.one_hot(cls_idx, N_CLASSES).to(g.dtype)], -1)))
         t_a = self.trans(h)
-        noise = torch.randn(B, K, cfg.noise_dim) if self.training else self.eval_noise.expand(B, -1, -1)
+        noise = torch.randn(B, K, cfg.noise_dim, device=x.device) if self.training else self.eval_noise.expand(B, -1, -1)
         q = F.normalize(self.gen(torch.cat([h[:, None].expand(-1, K, -1), noise], -1)), dim=-1)
         qa, qbar, r, stats = candidate_stats(q)
         ctx = F.relu(self.enc(stats))

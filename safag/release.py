@@ -72,7 +72,8 @@ def render(card: dict) -> str:
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
         "reduced CPU configuration (N = 256, half widths, 3 supports) so that it trains in the session's time on a",
-        "shared 2-core CPU. The same code trains the full configuration (`SafagConfig()` defaults) on a GPU.", "",
+        "shared 2-core CPU. The same code trains the full configuration (`SafagConfig()` defaults, `--device cuda`);",
+        "the CUDA path was not run in this session (no GPU was available).", "",
         "## Test tables (synthetic splits, `python cli.py model test --split seen|unseen`)", "",
     ]
     for split, res in card["tables"].items():
