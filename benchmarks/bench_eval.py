@@ -1,7 +1,8 @@
 """Evaluation benchmark: the scorer's check, the model on pipeline labels vs true poses, demo time.
 
-    .venv/bin/python benchmarks/bench_eval.py            # 5 scenes x seeds 0,1 x 120 frames, + demo
-    .venv/bin/python benchmarks/bench_eval.py --quick    # 5 scenes x seed 0 x 60 frames at half resolution, + demo
+    .venv/bin/python benchmarks/bench_eval.py            # 5 scenes x seeds 0,1 x 60 frames, half resolution, + demo
+    .venv/bin/python benchmarks/bench_eval.py --quick    # seed 0 only
+    .venv/bin/python benchmarks/bench_eval.py --frames 120 --scale 1   # full-size scans (hours on 2 cores)
 
 Sessions are kept under runs/bench_eval/ (gitignored); a re-run skips the stages that are current
 (`--fresh` deletes them first). The demo is always timed from scratch in its own folder.
@@ -106,11 +107,11 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, ch
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="seed 0 only, 60 frames, half resolution")
+    ap.add_argument("--quick", action="store_true", help="seed 0 only")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--seeds", default=None, help="comma-separated (default 0,1; --quick 0)")
-    ap.add_argument("--frames", type=int, default=None, help="frames per scan (default 120; --quick 60)")
-    ap.add_argument("--scale", type=float, default=None, help="synthetic camera resolution (default 1; --quick 0.5)")
+    ap.add_argument("--frames", type=int, default=60, help="frames per scan")
+    ap.add_argument("--scale", type=float, default=0.5, help="synthetic camera resolution (1: the L515's full size)")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "bench_eval")
     ap.add_argument("--fresh", action="store_true", help="delete the kept sessions first")
     ap.add_argument("--no-demo", action="store_true", help="skip timing the demo")
@@ -118,8 +119,7 @@ def main():
     ap.add_argument("--prepare", action="store_true", help="only bring the sessions up to their labels (no model), then stop")
     a = ap.parse_args()
     seeds = [int(s) for s in (a.seeds or ("0" if a.quick else "0,1")).split(",")]
-    frames = a.frames or (60 if a.quick else 120)
-    scale = a.scale or (0.5 if a.quick else 1.0)
+    frames, scale = a.frames, a.scale
     if a.fresh and a.work.exists():
         shutil.rmtree(a.work)
     t_all = time.perf_counter()
@@ -191,7 +191,8 @@ def main():
                       f"{t['trans_err_cm']:.2f} | {100 * s['acc_10deg10cm']:.1f}% | {100 * t['acc_10deg10cm']:.1f}% | "
                       f"{100 * s['acc_5deg5cm']:.1f}% | {100 * t['acc_5deg5cm']:.1f}% |")
     md += ["", "Labels against the truth, per session (median rotation / translation error over visible frames):", "",
-           "| session | parts | label rot median (deg) | label trans median (mm) | flagged | time (s) |", "|---|---|---|---|---|---|"]
+           "| session | parts | label rot median (deg) | label trans median (mm) | flagged part-frames | stages run now (s) |",
+           "|---|---|---|---|---|---|"]
     for r in results:
         if "error" in r:
             md.append(f"| {r['tag']} | failed: {r['error'].splitlines()[-1][:160]} | | | | {r.get('time_s', 0):.0f} |")
@@ -211,7 +212,10 @@ def main():
                       f"{1000 * c['trans_err_min_m']:.4f}..{1000 * c['trans_err_max_m']:.4f} | "
                       + " | ".join(f"{100 * c[k]:.0f}% ({100 * c['expected'][k]:.0f}%)" for k in THRESHOLD_KEYS) + " |")
     if demo:
-        md += ["", "`python cli.py demo` from scratch (drawer_cabinet, 120 frames):", ""]
+        from eval.demo import DEFAULT_SCALE
+
+        md += ["", f"`python cli.py demo` from scratch (drawer_cabinet, 120 frames at {DEFAULT_SCALE:g}x the L515's "
+               "resolution, the demo's defaults; under 5 minutes is the target):", ""]
         if "error" in demo:
             md.append(f"failed after {demo['total_s']:.0f} s: {demo['error']}")
         else:
