@@ -181,9 +181,12 @@ def verdict(rows: list[dict], peak_mb: float) -> str:
     out.append(f"peak memory <= 2 GB {'met' if peak_mb <= 2048 else 'MISSED'}")
     return "; ".join(out) + (". Tried for accuracy: keyframe tracking instead of frame-to-frame, a soft "
                              "constant-velocity prior on weak directions, the table plane followed between "
-                             "frames, longer keyframe baselines, loop closure. Tracking keeps the paper's "
+                             "frames, longer keyframe baselines, loop closure, looser loop checks (eigenvalue ratio "
+                             "0.002, 40 cm / 45 deg: the laptop's true loops are now accepted), a coloured-ICP "
+                             "refinement of every edge (rejected: far worse on the button panel, ~3 s a frame; "
+                             "docs/recon.md). Tracking keeps the paper's "
                              "geometry-only ICP; flat, low-relief objects (laptop, button panel) drift most "
-                             "and their loops are not always accepted. Open3D's RGB-D odometry with defaults "
+                             "and their loop edges remove only part of the drift. Open3D's RGB-D odometry with defaults "
                              "reports success on pairs it gets badly wrong (the tote: metres).")
 
 

@@ -75,16 +75,20 @@ class ReconConfig:
     # ---- loop closure (beyond the paper) -------------------------------------------------
     loop_closure: bool = True
     """Pose-graph optimisation over keyframes with loop edges (off reproduces the paper's chain)."""
-    loop_max_dist_m: float = 0.30
+    loop_max_dist_m: float = 0.40
     """Keyframe pairs whose cameras are closer than this are loop candidates ..."""
-    loop_max_angle_deg: float = 30.0
-    """... and whose viewing directions differ less than this ..."""
+    loop_max_angle_deg: float = 45.0
+    """... and whose viewing directions differ less than this ... (40 cm / 45 deg: more candidates on
+    the synthetic orbits; a candidate still has to pass the checks below. 30 cm / 30 deg gave a mean
+    ATE 0.2 mm higher on the 5 benchmark scans)"""
     loop_min_gap: int = 10
     """... and that are at least this many keyframes apart."""
     loop_min_fitness: float = 0.8
     """A loop edge is kept only when its ICP fitness (at the fine distance) exceeds this ..."""
-    loop_min_eig_ratio: float = 0.005
-    """... and its Hessian eigenvalue ratio exceeds this (a wrong loop edge bends the whole graph)."""
+    loop_min_eig_ratio: float = 0.002
+    """... and its Hessian eigenvalue ratio exceeds this (a wrong loop edge bends the whole graph).
+    The flat laptop's true loops have ratios 0.003 and were refused at 0.005 (ATE 7.7 mm, 5.8-6.2 mm
+    with them); the edge's information matrix already gives its weak direction little weight."""
 
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
     voxel_size_m: float = 0.004
