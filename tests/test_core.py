@@ -165,3 +165,15 @@ def test_pose_errors_and_accuracy():
     assert abs(e["rot_err_deg"] - 4) < 1e-9 and abs(e["trans_err_m"] - 0.03) < 1e-12
     acc = accuracy_at_thresholds([4.0, 7.0, 20.0], [0.03, 0.01, 0.0])
     assert acc == pytest.approx({"acc_5deg2cm": 0.0, "acc_5deg5cm": 1 / 3, "acc_10deg5cm": 2 / 3, "acc_10deg10cm": 2 / 3})
+
+
+def test_atomic_writes_are_readable_by_others_like_plain_files(tmp_path):
+    """mkstemp creates 0600 files; a report or session must be as readable as open() would make it."""
+    import os
+
+    from core.io import write_json_atomic
+
+    write_json_atomic(tmp_path / "a.json", {"x": 1})
+    (tmp_path / "b.json").write_text("{}")
+    assert os.stat(tmp_path / "a.json").st_mode & 0o777 == os.stat(tmp_path / "b.json").st_mode & 0o777
+    assert json.loads((tmp_path / "a.json").read_text()) == {"x": 1}
