@@ -10,16 +10,6 @@ from safag.data import UNSEEN_FAMILY, UNSEEN_HOST, DataConfig, generate, load_np
 from safag.gapartnet import read_folder, read_sample, umeyama
 
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # 2 threads ran 7-10x slower on the shared 2-core machine; restored after this module
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def seen():
     return generate(1, "seen", seed=11, cfg=DataConfig(n_points=256))

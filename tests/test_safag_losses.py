@@ -12,15 +12,6 @@ from safag.losses import (axis_loss, diversity_loss, mirror_axes, mirror_chamfer
                           pair_scores_from_chamfer, plain_loss, symmetric_rotation_loss, warmup_best_axis)
 
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # 2 threads ran 7-10x slower on the shared 2-core machine; restored after this module
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 R_GT = torch.tensor(Rotation.random(4, random_state=2).as_matrix())
 EX, EY, EZ = torch.eye(3, dtype=torch.float64)
 

@@ -16,15 +16,6 @@ from safag.data import DataConfig, generate, save_npz
 from safag import train
 
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # 2 threads ran 7-10x slower on the shared 2-core machine; restored after this module
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 REPO = Path(__file__).resolve().parents[1]
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
 

@@ -11,15 +11,6 @@ from safag.net import SAFAG, local_geometry
 from safag.ops import gather_mul_max, gather_mul_max_reference, knn
 
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # 2 threads ran 7-10x slower on the shared 2-core machine; restored after this module
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
 
 
