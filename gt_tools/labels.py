@@ -13,16 +13,22 @@ from core.se3 import inv_T, transform_points
 
 
 def faces_in_box(ref_mesh, T_op: np.ndarray, size_m, margin_m: float) -> np.ndarray:
-    """(F,) bool: reference faces whose centroid lies in the part box grown by ``margin_m``."""
-    cen = transform_points(inv_T(T_op), ref_mesh.triangles_center)
-    return np.all(np.abs(cen) <= np.asarray(size_m) / 2 + margin_m, axis=1)
+    """(F,) bool: reference faces with all three vertices in the part box grown by ``margin_m``.
+
+    All vertices, not the centroid: a body face lying on the box's surface (a cabinet wall beside a
+    closed drawer) has its centroid inside the grown box but reaches out of it."""
+    v_p = transform_points(inv_T(T_op), ref_mesh.vertices)
+    inside = np.all(np.abs(v_p) <= np.asarray(size_m) / 2 + margin_m, axis=1)
+    return inside[ref_mesh.faces].all(axis=1)
 
 
 def faces_near_mesh(ref_mesh, part_mesh_o, dist_m: float) -> np.ndarray:
-    """(F,) bool: reference faces whose centroid is within ``dist_m`` of a part mesh (object frame)."""
+    """(F,) bool: reference faces with all three vertices within ``dist_m`` of a part mesh (object
+    frame); as in ``faces_in_box``, a large body face touching the part is not taken for it."""
     from .register import SurfaceDistance
 
-    return SurfaceDistance(part_mesh_o)(ref_mesh.triangles_center) <= dist_m
+    near = SurfaceDistance(part_mesh_o)(ref_mesh.vertices) <= dist_m
+    return near[ref_mesh.faces].all(axis=1)
 
 
 class Renderer:

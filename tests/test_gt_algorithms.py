@@ -130,3 +130,20 @@ def test_label_frame_composition_and_occlusion(cab):
     assert abs(lab5.depth_residual_mm - 5.0) < 1e-3
     info = L.bop_info_entry(lab)
     assert info["px_count_visib"] == lab.visible.sum() and 0 < info["visib_fract"] < 1
+
+
+def test_part_faces_exclude_body_faces_lying_on_the_part_box():
+    """A closed drawer: the cabinet's front face is coplanar with the drawer box's front face; its
+    centroid is inside the grown box, but it is body, not part."""
+    import trimesh
+
+    from core.se3 import make_T
+    from gt_tools.labels import faces_in_box, faces_near_mesh
+
+    body = trimesh.creation.box(extents=(0.40, 0.40, 0.12))  # front face at x = +0.2
+    drawer = trimesh.creation.box(extents=(0.10, 0.30, 0.10), transform=make_T(t=[0.15, 0, 0]))
+    ref = trimesh.util.concatenate([body, drawer])
+    is_drawer = np.r_[np.zeros(len(body.faces), bool), np.ones(len(drawer.faces), bool)]
+    in_box = faces_in_box(ref, make_T(t=[0.15, 0, 0]), (0.10, 0.30, 0.10), margin_m=0.003)
+    assert np.array_equal(in_box, is_drawer)
+    assert np.array_equal(faces_near_mesh(ref, drawer, dist_m=0.003), is_drawer)
