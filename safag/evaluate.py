@@ -105,8 +105,8 @@ def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = T
     from .data import default_test_path, load_npz
 
     path = data_path or default_test_path(split)  # a bad split fails before anything loads
+    model, ck = load_checkpoint(checkpoint)  # then a bad checkpoint, before the (cached) test set
     data = load_npz(path)
-    model, ck = load_checkpoint(checkpoint)
     t0 = time.perf_counter()
     T, axis = predict_dataset(model, data)
     res = {"split": split, "data": str(path), "checkpoint": str(checkpoint or "bundled"),
