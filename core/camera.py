@@ -4,6 +4,7 @@ Pixel (u, v) has its centre at integer coordinates, as in OpenCV and Open3D.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -93,6 +94,27 @@ class PinholeCamera:
 
         return o3d.camera.PinholeCameraIntrinsic(self.width_px, self.height_px, self.fx_px, self.fy_px,
                                                  self.cx_px, self.cy_px)
+
+
+@functools.lru_cache(maxsize=4)
+def pixel_dirs_c(camera: PinholeCamera) -> np.ndarray:
+    """(H*W, 3) float32 camera-frame ray directions with z = 1 through the pixel centres at integer
+    (u, v), row-major (Open3D's create_rays_pinhole puts the centres at u + 0.5 instead)."""
+    uu, vv = np.meshgrid(np.arange(camera.width_px, dtype=np.float32), np.arange(camera.height_px, dtype=np.float32))
+    d = np.stack([(uu - camera.cx_px) / camera.fx_px, (vv - camera.cy_px) / camera.fy_px, np.ones_like(uu)], -1)
+    return d.reshape(-1, 3).astype(np.float32)
+
+
+def camera_rays(camera: PinholeCamera, T_wc: np.ndarray) -> np.ndarray:
+    """(H, W, 6) float32 rays [origin_w, dir_w] for Open3D's RaycastingScene; directions have unit
+    camera z, so the hit distance ``t_hit`` is the z-depth."""
+    d_c = pixel_dirs_c(camera)
+    rays = np.empty((d_c.shape[0], 6), np.float32)
+    rays[:, :3] = np.asarray(T_wc[:3, 3], np.float32)
+    R = np.asarray(T_wc[:3, :3], np.float32)
+    for j in range(3):  # column arithmetic: much faster than a (N, 3) @ (3, 3) matmul here
+        rays[:, 3 + j] = d_c[:, 0] * R[j, 0] + d_c[:, 1] * R[j, 1] + R[j, 2]
+    return rays.reshape(camera.height_px, camera.width_px, 6)
 
 
 # The paper's camera: Intel RealSense L515 depth stream (1024x768, 0.25 mm units).

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.camera import PinholeCamera
+from core.camera import PinholeCamera, camera_rays
 from core.se3 import inv_T, transform_points
 
 
@@ -50,16 +50,6 @@ class Renderer:
         hit = np.isfinite(t)
         prim = ans["primitive_ids"].numpy().astype(np.int64)
         return np.where(hit, t, 0.0), np.where(hit, prim, -1)
-
-
-def camera_rays(camera: PinholeCamera, T_wc: np.ndarray) -> np.ndarray:
-    """(H, W, 6) float32 rays [origin_w, direction_w] through the pixel centres at integer (u, v)
-    (our convention; Open3D's create_rays_pinhole puts them at u + 0.5), unit z in the camera."""
-    uu, vv = np.meshgrid(np.arange(camera.width_px, dtype=np.float64), np.arange(camera.height_px, dtype=np.float64))
-    d_c = np.stack([(uu - camera.cx_px) / camera.fx_px, (vv - camera.cy_px) / camera.fy_px, np.ones_like(uu)], -1)
-    d_w = d_c @ np.asarray(T_wc)[:3, :3].T
-    o_w = np.broadcast_to(np.asarray(T_wc)[:3, 3], d_w.shape)
-    return np.ascontiguousarray(np.concatenate([o_w, d_w], -1), dtype=np.float32)
 
 
 @dataclass

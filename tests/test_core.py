@@ -177,3 +177,19 @@ def test_atomic_writes_are_readable_by_others_like_plain_files(tmp_path):
     (tmp_path / "b.json").write_text("{}")
     assert os.stat(tmp_path / "a.json").st_mode & 0o777 == os.stat(tmp_path / "b.json").st_mode & 0o777
     assert json.loads((tmp_path / "a.json").read_text()) == {"x": 1}
+
+
+def test_camera_rays_pass_through_integer_pixel_centres():
+    """Rays (unit camera z, world frame) hit the point that projects to their own pixel at (u, v)."""
+    from core.camera import camera_rays
+
+    cam = PinholeCamera(8, 6, 10.0, 12.0, 3.7, 2.2)
+    T_wc = se3.look_at_T_wc([0.3, -0.2, 0.5], [0.0, 0.0, 0.0])
+    rays = camera_rays(cam, T_wc)
+    assert rays.shape == (6, 8, 6) and rays.dtype == np.float32
+    z = 0.8
+    p_w = rays[..., :3] + z * rays[..., 3:]
+    uv, depth = cam.project(se3.transform_points(se3.inv_T(T_wc), p_w.reshape(-1, 3)))
+    vv, uu = np.mgrid[0:6, 0:8]
+    np.testing.assert_allclose(uv, np.stack([uu.ravel(), vv.ravel()], 1), atol=1e-4)
+    np.testing.assert_allclose(depth, z, atol=1e-5)

@@ -7,13 +7,12 @@ OpenCV axes (x right, y down, z forward); ``T_kc`` maps depth-camera points into
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
 
-from core.camera import L515_DEPTH, L515_DEPTH_SCALE_M, PinholeCamera
+from core.camera import L515_DEPTH, L515_DEPTH_SCALE_M, PinholeCamera, camera_rays, pixel_dirs_c
 from core.se3 import inv_T, look_at_T_wc, make_T, rot_axis_angle
 from . import shapes as S
 
@@ -206,25 +205,6 @@ def place_object(rng, cfg: SynthConfig) -> np.ndarray:
 
 # ---- ray casting ----------------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=4)
-def _pixel_dirs(camera: PinholeCamera) -> np.ndarray:
-    """(H*W, 3) float32 camera-frame ray directions with z = 1 (row-major pixels)."""
-    uu, vv = np.meshgrid(np.arange(camera.width_px, dtype=np.float32), np.arange(camera.height_px, dtype=np.float32))
-    d = np.stack([(uu - camera.cx_px) / camera.fx_px, (vv - camera.cy_px) / camera.fy_px, np.ones_like(uu)], -1)
-    return d.reshape(-1, 3).astype(np.float32)
-
-
-def camera_rays(camera: PinholeCamera, T_wc: np.ndarray) -> np.ndarray:
-    """(H, W, 6) float32 rays [origin_w, dir_w], directions with unit camera-z so t = z-depth."""
-    d_c = _pixel_dirs(camera)
-    rays = np.empty((d_c.shape[0], 6), np.float32)
-    rays[:, :3] = np.asarray(T_wc[:3, 3], np.float32)
-    R = np.asarray(T_wc[:3, :3], np.float32)
-    for j in range(3):  # column arithmetic: much faster than a (N, 3) @ (3, 3) matmul here
-        rays[:, 3 + j] = d_c[:, 0] * R[j, 0] + d_c[:, 1] * R[j, 1] + R[j, 2]
-    return rays.reshape(camera.height_px, camera.width_px, 6)
-
-
 def cast(raycaster, rays: np.ndarray) -> dict:
     """Cast (..., 6) rays. Returns t (...) float32 (inf = no hit), geometry_id, triangle_id
     (H, W) int64 (-1 = no hit), normal_w (H, W, 3) float32."""
@@ -250,7 +230,7 @@ def render_depth(raycaster, camera: PinholeCamera, T_wc: np.ndarray) -> tuple:
 
 def incidence_cos(camera: PinholeCamera, T_wc: np.ndarray, normal_w: np.ndarray) -> np.ndarray:
     """(H, W) |cos| of the angle between each pixel's ray and the surface normal (world)."""
-    d_c = _pixel_dirs(camera)
+    d_c = pixel_dirs_c(camera)
     R = np.asarray(T_wc[:3, :3], np.float32)
     n = normal_w.reshape(-1, 3)
     n_c = [n[:, 0] * R[0, j] + n[:, 1] * R[1, j] + n[:, 2] * R[2, j] for j in range(3)]  # R^T n
