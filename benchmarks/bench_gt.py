@@ -12,6 +12,16 @@ registration and the trajectory; the part-mesh figures measure the part definiti
 
     .venv/bin/python benchmarks/bench_gt.py            # 5 scenes x 2 seeds
     .venv/bin/python benchmarks/bench_gt.py --quick    # 5 scenes x 1 seed
+
+Sessions (synth capture + recon) are kept in --work (default /tmp/gt_bench) and reused: a session
+is captured only when its scan is missing and reconstructed only when recon/ is missing or with
+--rerun-recon (e.g. after a recon change: all sections are then measured on the new trajectory).
+Each session's record is kept beside it (bench_gt_record.json); --reuse reports from those, and
+--reuse --redo auto,part_mesh measures only those sections again (after a gt change). Runs can be
+split across processes with --seed-list and --out-json, then reported together with --merge.
+
+    .venv/bin/python benchmarks/bench_gt.py --rerun-recon                       # new recon, everything anew
+    .venv/bin/python benchmarks/bench_gt.py --reuse --redo auto,part_mesh       # gt object / part changes only
 """
 from __future__ import annotations
 
@@ -124,75 +134,101 @@ def perturbed_residuals(root: Path, T_wo: np.ndarray, centre_o: np.ndarray, rng)
     return out
 
 
-def prepare_session(scene: str, seed: int, work: Path, frames: int | None, scale: float) -> tuple[Path, dict]:
-    """capture synth + recon into work/SCENE_SEED unless already there (then no times)."""
+def prepare_session(scene: str, seed: int, work: Path, frames: int | None, scale: float,
+                    rerun_recon: bool = False) -> tuple[Path, dict]:
+    """capture synth + recon into work/SCENE_SEED unless already there (then no times);
+    ``rerun_recon``: keep a captured scan but reconstruct it again (after a recon change)."""
     import recon
     from capture import synth
     from capture.synth.render import SynthConfig
 
     root = work / f"{scene}_{seed}"
     times = {}
-    if not (root / "recon" / "trajectory.json").is_file():
+    if not ((root / "session.json").is_file() and (root / "reference" / "object.ply").is_file()):
         t = time.perf_counter()
         synth.run(root, scene, frames=frames, seed=seed, cfg=SynthConfig(resolution_scale=scale), overwrite=True)
         times["synth_s"] = time.perf_counter() - t
+    if rerun_recon or not (root / "recon" / "trajectory.json").is_file():
         t = time.perf_counter()
         recon.run(root)
         times["recon_s"] = time.perf_counter() - t
     return root, times
 
 
-def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: float) -> dict:
+SECTIONS = ("auto", "picks", "part_mesh")  # "picks" includes the perturbation runs (from the picks pose)
+
+
+def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: float, redo=SECTIONS,
+                cached: dict | None = None, rerun_recon: bool = False) -> dict:
+    """One session's record; only the sections in ``redo`` are measured, the others come from
+    ``cached`` (an earlier record of the same session, same capture and recon)."""
     import trimesh
 
     import gt_tools
 
-    root, times = prepare_session(scene, seed, work, frames, scale)
+    root, times = prepare_session(scene, seed, work, frames, scale, rerun_recon)
     s = Session.load(root)
     gt = s.ground_truth
     ref_path = root / "reference" / "object.ply"
     mesh = trimesh.load(ref_path, force="mesh", process=False)
-    rng = np.random.default_rng(seed)
     rec = {"scene": scene, "seed": seed, "frames": len(s)}
+    if cached is not None:
+        keys = {"auto": ("auto",), "picks": ("picks", "perturb"), "part_mesh": ("part_mesh",)}
+        rec.update({k: cached[k] for sec in SECTIONS if sec not in redo for k in keys[sec]})
+        times = {**cached.get("times", {}), **times}
     traj = json.loads((root / "recon" / "trajectory.json").read_text())
     T0 = next(np.asarray(f["T_wc"]) for f in traj["frames"] if f["T_wc"] is not None)
     i0 = next(f["index"] for f in traj["frames"] if f["T_wc"] is not None)
     # the recon world is the first tracked camera: the truth expressed there
     T_wo_true_recon = T0 @ inv_T(np.asarray(gt["T_wc"][i0])) @ np.asarray(gt["objects"][0]["T_wo"])
-
-    # --- automatic ---
-    t = time.perf_counter()
-    auto = gt_tools.run_object(root, ref_path)
-    times["object_auto_s"] = time.perf_counter() - t
-    define_parts(root, gt)
     from gt_tools.config import LabelConfig
 
-    t = time.perf_counter()
-    gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
-    times["labels_s"] = time.perf_counter() - t
-    errs = label_errors(root, gt)
-    vis = [e for e in errs if e["visible_px"] >= 50]
-    rec["auto"] = {"object": pose_errors(np.asarray(auto["T_wo"]), T_wo_true_recon, "slider_drawer"),
-                   "suspect": auto["suspect"], "reasons": auto["reasons"], "fitness": auto["fitness"],
-                   "rot_med_deg": float(np.median([e["rot_err_deg"] for e in errs])),
-                   "trans_med_mm": float(np.median([e["trans_err_m"] for e in errs]) * 1000),
-                   "flagged_fract": float(np.mean([e["flagged"] for e in vis])) if vis else 1.0}
-    # --- picks ---
-    picks = simulated_object_picks(mesh, T_wo_true_recon, rng)
-    write_json_atomic(root / "picks_sim.json", picks)
-    t = time.perf_counter()
-    pk = gt_tools.run_object(root, ref_path, root / "picks_sim.json")
-    times["object_picks_s"] = time.perf_counter() - t
-    gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
-    errs_p = label_errors(root, gt)
-    rec["picks"] = {"n_picks": len(picks["pairs"]), "suspect": pk["suspect"], "reasons": pk["reasons"],
-                    "object": pose_errors(np.asarray(pk["T_wo"]), T_wo_true_recon, "slider_drawer"),
-                    "rot_deg": [e["rot_err_deg"] for e in errs_p], "trans_mm": [e["trans_err_m"] * 1000 for e in errs_p],
-                    "flagged_fract": float(np.mean([e["flagged"] for e in errs_p if e["visible_px"] >= 50] or [1.0]))}
-    # --- residual vs deliberate error (from the picks pose) ---
-    centre_o = mesh.bounds.mean(0)
-    rec["perturb"] = perturbed_residuals(root, np.asarray(pk["T_wo"]), centre_o, rng)
-    # --- part boxes from part meshes ---
+    if "auto" in redo or "picks" in redo:
+        define_parts(root, gt)
+    if "auto" in redo:
+        t = time.perf_counter()
+        auto = gt_tools.run_object(root, ref_path)
+        times["object_auto_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
+        times["labels_s"] = time.perf_counter() - t
+        errs = label_errors(root, gt)
+        vis = [e for e in errs if e["visible_px"] >= 50]
+        rec["auto"] = {"object": pose_errors(np.asarray(auto["T_wo"]), T_wo_true_recon, "slider_drawer"),
+                       "suspect": auto["suspect"], "reasons": auto["reasons"], "fitness": auto["fitness"],
+                       "reseat": (auto["details"].get("reseat") or {}).get("kept"),
+                       "table_gap_before_mm": None if not auto["details"].get("reseat") else
+                       auto["details"]["reseat"]["table_gap_before_m"] * 1000,
+                       "rot_med_deg": float(np.median([e["rot_err_deg"] for e in errs])),
+                       "trans_med_mm": float(np.median([e["trans_err_m"] for e in errs]) * 1000),
+                       "flagged_fract": float(np.mean([e["flagged"] for e in vis])) if vis else 1.0}
+    if "picks" in redo:
+        rng = np.random.default_rng(seed)
+        picks = simulated_object_picks(mesh, T_wo_true_recon, rng)
+        write_json_atomic(root / "picks_sim.json", picks)
+        t = time.perf_counter()
+        pk = gt_tools.run_object(root, ref_path, root / "picks_sim.json")
+        times["object_picks_s"] = time.perf_counter() - t
+        gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE))
+        errs_p = label_errors(root, gt)
+        rec["picks"] = {"n_picks": len(picks["pairs"]), "suspect": pk["suspect"], "reasons": pk["reasons"],
+                        "object": pose_errors(np.asarray(pk["T_wo"]), T_wo_true_recon, "slider_drawer"),
+                        "rot_deg": [e["rot_err_deg"] for e in errs_p], "trans_mm": [e["trans_err_m"] * 1000 for e in errs_p],
+                        "flagged_fract": float(np.mean([e["flagged"] for e in errs_p if e["visible_px"] >= 50] or [1.0]))}
+        # --- residual vs deliberate error (from the picks pose) ---
+        rec["perturb"] = perturbed_residuals(root, np.asarray(pk["T_wo"]), mesh.bounds.mean(0), rng)
+    if "part_mesh" in redo:
+        rec["part_mesh"] = part_mesh_errors(root, gt, np.random.default_rng([seed, 3]))
+    rec["times"] = times
+    return rec
+
+
+def part_mesh_errors(root: Path, gt: dict, rng) -> list[dict]:
+    """Part boxes from the part meshes (SVD from simulated picks + ICP, class rules) against the truth."""
+    import trimesh
+
+    import gt_tools
+
     parts_res = []
     for p in gt["objects"][0]["parts"]:
         pm_path = root / "reference" / "parts" / f"{p['name']}.ply"
@@ -216,9 +252,7 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
         e = pose_errors(np.asarray(d["T_op"]), T_op, p["class"])
         parts_res.append({"part": p["name"], "class": p["class"], **e,
                           "size_err_mm": float(np.abs(np.asarray(d["size_m"]) - size).max() * 1000)})
-    rec["part_mesh"] = parts_res
-    rec["times"] = times
-    return rec
+    return parts_res
 
 
 def _pct(x, q):
@@ -253,7 +287,7 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
     lines += ["### Per session\n",
               "| scene | seed | auto: median rot (deg) / trans (mm) | auto success | flagged by the tool | picks: median rot / trans | picks p95 rot / trans |",
               "|---|---|---|---|---|---|---|"]
-    n_ok = n_fail_flagged = n_fail = 0
+    n_ok = n_fail_flagged = n_fail = n_false_flag = n_reseat = 0
     for x in recs:
         a = x["auto"]
         ok = a["rot_med_deg"] <= 2.0 and a["trans_med_mm"] <= 5.0
@@ -261,8 +295,13 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
         n_ok += ok
         n_fail += not ok
         n_fail_flagged += (not ok) and flagged
+        n_false_flag += ok and flagged
+        n_reseat += bool(a.get("reseat"))
         pr, pt = x["picks"]["rot_deg"], x["picks"]["trans_mm"]
         flag_txt = ("suspect: " + "; ".join(a["reasons"])) if a["suspect"] else f"{a['flagged_fract']:.0%} of label frames flagged"
+        if a.get("table_gap_before_mm") is not None:
+            flag_txt += (f" (first pose {a['table_gap_before_mm']:.0f} mm above the table: "
+                         + ("re-seated on it)" if a.get("reseat") else "re-seating did not settle)"))
         lines.append(f"| {x['scene']} | {x['seed']} | {a['rot_med_deg']:.2f} / {a['trans_med_mm']:.1f} | "
                      f"{'yes' if ok else 'NO'} | {flag_txt} | {np.median(pr):.2f} / {np.median(pt):.1f} | "
                      f"{_pct(pr, 95):.2f} / {_pct(pt, 95):.1f} |")
@@ -271,7 +310,9 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
     n_fail += len(errors)
     n_fail_flagged += len(errors)
     lines += ["", f"Automatic registration: success on {n_ok}/{len(all_recs)} sessions "
-              f"({n_ok / len(all_recs):.0%}); failures flagged by the tool: {n_fail_flagged}/{n_fail}.", ""]
+              f"({n_ok / len(all_recs):.0%}); failures flagged by the tool: {n_fail_flagged}/{n_fail}; "
+              f"successes flagged (false flags): {n_false_flag}/{n_ok}; poses re-seated on the table "
+              f"(off-table check): {n_reseat}.", ""]
     keys = list(recs[0]["perturb"])
     lines += ["### Depth residual against a deliberate error of T_wo (from the picks pose)\n",
               "Median over sessions of the per-session median `depth_residual_mm` (visible part frames), "
@@ -300,13 +341,14 @@ def report(all_recs: list[dict], args) -> tuple[str, dict]:
                                 if any(k in x["times"] for x in recs) else "cached" for k in tk) + " |", "",
               f"Peak memory {peak_rss_mb():.0f} MB."]
     data = {"sessions": all_recs, "success": n_ok, "n": len(all_recs), "failures_flagged": n_fail_flagged, "failures": n_fail,
+            "false_flags": n_false_flag, "reseated": n_reseat,
             "picks_rot_median_deg": float(np.median(rot)), "picks_rot_p95_deg": _pct(rot, 95),
             "picks_trans_median_mm": float(np.median(tr)), "picks_trans_p95_mm": _pct(tr, 95)}
     return "\n".join(lines), data
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="one seed per scene")
     ap.add_argument("--seeds", type=int, default=2, help="seeds per scene (full run)")
     ap.add_argument("--frames", type=int, default=None, help="frames per scan (default: synth's 120)")
@@ -315,7 +357,15 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gt_bench"), help="sessions are kept here and reused")
     ap.add_argument("--seed-list", default=None, help="comma-separated seeds (overrides --quick/--seeds)")
     ap.add_argument("--prepare", action="store_true", help="only capture + recon the sessions (for a later run)")
-    ap.add_argument("--reuse", action="store_true", help="reuse sessions' records from an earlier run")
+    ap.add_argument("--rerun-recon", action="store_true",
+                    help="keep the captured scans in --work but run recon on them again (after a recon change); "
+                         "then every section is measured anew (not with --reuse)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take each session's record from its earlier run (WORK/SCENE_SEED/bench_gt_record.json) "
+                         "instead of measuring it; with --redo only the named sections are measured again")
+    ap.add_argument("--redo", default=None,
+                    help=f"with --reuse: comma-separated sections to measure again on the kept sessions "
+                         f"({', '.join(SECTIONS)}; picks includes the perturbation runs), e.g. auto,part_mesh")
     ap.add_argument("--out-json", type=Path, default=None,
                     help="write the sessions' records here instead of benchmarks/results (for --merge)")
     ap.add_argument("--merge", nargs="+", type=Path, default=None,
@@ -330,21 +380,28 @@ def main() -> None:
     seeds = SEEDS[:1] if args.quick else SEEDS[:args.seeds]
     if args.seed_list:
         seeds = tuple(int(x) for x in args.seed_list.split(","))
+    redo = SECTIONS if args.redo is None else tuple(x for x in args.redo.split(",") if x)
+    if set(redo) - set(SECTIONS) or (args.redo is not None and not args.reuse):
+        ap.error(f"--redo needs --reuse and takes sections of {SECTIONS}")
+    if args.rerun_recon and args.reuse:
+        ap.error("--rerun-recon changes the sessions: their earlier records cannot be reused")
     if args.prepare:
         for seed in seeds:
             for scene in args.scenes.split(","):
-                prepare_session(scene, seed, args.work, args.frames, args.scale)
+                prepare_session(scene, seed, args.work, args.frames, args.scale, args.rerun_recon)
         return
     recs = []
     for seed in seeds:
         for scene in args.scenes.split(","):
             t = time.perf_counter()
             cache = args.work / f"{scene}_{seed}" / "bench_gt_record.json"
-            if args.reuse and cache.is_file():
-                recs.append(json.loads(cache.read_text()))
+            cached = json.loads(cache.read_text()) if args.reuse and cache.is_file() else None
+            if cached is not None and (args.redo is None or "error" in cached):
+                recs.append(cached)
             else:
                 try:
-                    recs.append(run_session(scene, seed, args.work, args.frames, args.scale))
+                    recs.append(run_session(scene, seed, args.work, args.frames, args.scale,
+                                            redo if cached is not None else SECTIONS, cached, args.rerun_recon))
                 except ToolkitError as e:  # the tool refused the session: reported as such
                     recs.append({"scene": scene, "seed": seed, "error": str(e)})
                     print(f"{scene} {seed}: error: {e}", flush=True)

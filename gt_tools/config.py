@@ -44,6 +44,11 @@ class ObjectConfig:
     max_rmse_m: float = 0.003        # above: suspect
     ambiguity_margin: float = 0.02   # a different yaw within this fitness of the best: suspect
     ambiguity_min_deg: float = 20.0  # hypotheses this far apart in yaw count as different
+    # plausibility (bench_gt's 9 good automatic poses: within 1 mm of the table, <= 10 % back faces;
+    # the laptop that slid onto its base's underside: 18 mm above, 38 %)
+    max_table_gap_m: float = 0.005   # posed reference's lowest point this far off the table: suspect
+    max_back_face_fraction: float = 0.25  # matched points on faces no camera faces: suspect above
+    reseat_on_table: bool = True     # a winner off the table: drop it onto the table, refine, keep if it fits
     # picks
     pick_min_spread_m: float = 0.01  # picks must span at least this off their best-fit line
     pick_max_residual_m: float = 0.02  # SVD residual above this: the picks disagree (suspect)

@@ -105,6 +105,44 @@ def symmetry_axis(pts: np.ndarray, max_gap_ratio: float = 0.3) -> np.ndarray | N
     return vec[:, 0] if lo > hi else vec[:, 2]
 
 
+def revolution_axis(verts: np.ndarray, faces: np.ndarray, tol_fraction: float = 0.05,
+                    min_area_fraction: float = 0.8, rounds: int = 3) -> np.ndarray | None:
+    """Axis direction (3,) of a surface of revolution from its (V, 3) vertices and (F, 3) faces, or
+    None when the shape is not one. Every normal line of such a surface meets the axis (or runs
+    parallel to it): with Pluecker coordinates, r(p) = a . (p x n) + abar . n = 0 at each surface
+    point p with normal n, linear in the axis' direction a (|a| = 1) and moment abar (Pottmann &
+    Randrup's line-geometry fit). Minimises the surface integral of r^2, exactly: r is linear on a
+    triangle, so three rows at its edge midpoints, each weighted area / 3 (triangle centroids alone
+    are biased: on a frustum's side quad its two triangles differ in area). Then points whose
+    residual exceeds ``tol_fraction`` of the part's size (a knob's pointer ridge, a lever) are
+    dropped and the fit redone: unlike the vertices' covariance, a small asymmetric feature does not
+    tilt the axis. None unless the kept points hold ``min_area_fraction`` of the area (a box: each
+    axis explains only its own pair of faces)."""
+    v = np.asarray(verts, np.float64)
+    tri = v[np.asarray(faces, np.int64)]
+    if len(tri) < 4:
+        return None
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(cr, axis=1) / 2
+    ok = area > 1e-12
+    tri, n, area = tri[ok], cr[ok] / (2 * area[ok, None]), area[ok]
+    if area.sum() <= 0:
+        return None
+    pts = np.concatenate([(tri[:, 0] + tri[:, 1]) / 2, (tri[:, 1] + tri[:, 2]) / 2, (tri[:, 2] + tri[:, 0]) / 2])
+    n, area = np.tile(n, (3, 1)), np.tile(area / 3, 3)
+    pts = pts - (pts * area[:, None]).sum(0) / area.sum()  # conditioning: moments about the centroid
+    rows = np.concatenate([np.cross(pts, n), n], axis=1)
+    tol = tol_fraction * float(np.ptp(v, 0).max())
+    w = area
+    for _ in range(rounds + 1):
+        M = (rows * w[:, None]).T @ rows
+        Ci = np.linalg.pinv(M[3:, 3:])  # abar eliminated in closed form: abar = -C^-1 B^T a
+        a = np.linalg.eigh(M[:3, :3] - M[:3, 3:] @ Ci @ M[3:, :3])[1][:, 0]
+        keep = np.abs(rows @ np.r_[a, -Ci @ M[3:, :3] @ a]) <= tol
+        w = area * keep
+    return a if w.sum() >= min_area_fraction * area.sum() else None
+
+
 def box_about_axis(pts: np.ndarray, z: np.ndarray):
     """(axes, centre, extents) of the tightest box with one axis along ``z``."""
     import trimesh
@@ -161,11 +199,17 @@ def _pick_axis(axes: np.ndarray, candidates, direction: np.ndarray) -> tuple[int
     return k, (a if a @ direction >= 0 else -a)
 
 
-def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_mesh) -> tuple[np.ndarray, np.ndarray]:
+def canonical_box(pts_o: np.ndarray, cls: GAPartClass, hints: dict | None, ref_mesh,
+                  faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(T_op, size_m) of the part whose points (N, 3) in the object frame are ``pts_o``: its oriented
-    box, axes assigned by the class rules (module docstring)."""
+    box, axes assigned by the class rules (module docstring). ``faces`` (F, 3) into ``pts_o`` (the
+    part's mesh) lets an axis class find its axis of revolution from the surface normals."""
     hints = hints or {}
-    axis = symmetry_axis(pts_o) if cls.name in _AXIS else None
+    axis = None
+    if cls.name in _AXIS:
+        axis = revolution_axis(pts_o, faces) if faces is not None and len(faces) else None
+        if axis is None:  # no mesh, or not a body of revolution: the covariance's distinct axis
+            axis = symmetry_axis(pts_o)
     if axis is not None:  # a body of revolution: its axis, not a (tilted) minimal box
         axes, centre, ext = box_about_axis(np.asarray(pts_o, np.float64), axis)
     else:

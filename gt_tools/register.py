@@ -92,11 +92,14 @@ def icp_point_to_plane(obs_pts: np.ndarray, ref: RefPoints, T_ref_obs: np.ndarra
 
 
 class SurfaceDistance:
-    """Unsigned distance from points (in the mesh's frame) to a trimesh mesh, exact (Open3D)."""
+    """Unsigned distance from points (in the mesh's frame) to a trimesh mesh, exact (Open3D).
+    Keeps the mesh's (V, 3) vertices and (F, 3) face normals for the plausibility checks."""
 
     def __init__(self, mesh):
         import open3d as o3d
 
+        self.vertices = np.asarray(mesh.vertices, np.float64)
+        self.face_normals = np.asarray(mesh.face_normals, np.float64)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
                                   o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
@@ -106,6 +109,15 @@ class SurfaceDistance:
 
         q = o3d.core.Tensor(np.asarray(pts, np.float32))
         return self._scene.compute_distance(q).numpy().astype(np.float64)
+
+    def closest(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N,) distances, (N, 3) closest surface points and (N,) their face indices."""
+        import open3d as o3d
+
+        pts = np.asarray(pts, np.float64)
+        r = self._scene.compute_closest_points(o3d.core.Tensor(pts.astype(np.float32)))
+        cp = r["points"].numpy().astype(np.float64)
+        return np.linalg.norm(cp - pts, axis=1), cp, r["primitive_ids"].numpy().astype(np.int64)
 
 
 @dataclass
@@ -166,12 +178,70 @@ def _suspicion(q: FitQuality, cfg) -> list[str]:
     return reasons
 
 
+def table_gap_m(dist: SurfaceDistance, T_wo: np.ndarray, plane_w: np.ndarray) -> float:
+    """Height (m) of the posed reference's lowest vertex above the table plane [n, d] (n up);
+    negative: it sinks into the table. An object standing on the table touches it: ~0."""
+    v_w = transform_points(T_wo, dist.vertices)
+    return float(np.min(v_w @ plane_w[:3] + plane_w[3]))
+
+
+def back_face_fraction(dist: SurfaceDistance, obs_pts_w: np.ndarray, T_wo: np.ndarray, cam_centres_w: np.ndarray,
+                       inlier_dist_m: float, max_cams: int = 30) -> float:
+    """Fraction of the inlier object points (within ``inlier_dist_m``) whose closest reference face
+    faces away from every camera (M, 3): a surface no camera saw cannot have produced them. A slab
+    whose seen top is matched to its hidden bottom (point-to-plane ICP ignores the normals' sign)
+    has many; a correct pose only the few at thin walls and edges."""
+    d, cp_o, fid = dist.closest(transform_points(inv_T(T_wo), obs_pts_w))
+    inl = d <= inlier_dist_m
+    if not inl.any():
+        return 0.0
+    cams = np.asarray(cam_centres_w, np.float64)
+    cams_o = transform_points(inv_T(T_wo), cams[::max(1, len(cams) // max_cams)])
+    cp, n = cp_o[inl], dist.face_normals[fid[inl]]
+    seen = np.zeros(len(cp), bool)
+    for c in cams_o:  # a face is seen when some camera is in front of it
+        seen |= np.einsum("ij,ij->i", c - cp, n) > 0
+    return float(np.mean(~seen))
+
+
+def _plausibility(dist: SurfaceDistance, obs_pts_w, T_wo, plane_w, cam_centres_w, cfg) -> tuple[list[str], dict]:
+    """Physical checks of a pose that fits well: it stands on the table, and the points it matches
+    lie on faces the cameras could see. Returns (reasons, measured values)."""
+    reasons, vals = [], {"table_gap_m": table_gap_m(dist, T_wo, plane_w)}
+    gap = vals["table_gap_m"]
+    if abs(gap) > cfg.max_table_gap_m:
+        where = f"floats {gap * 1000:.0f} mm above" if gap > 0 else f"sinks {-gap * 1000:.0f} mm into"
+        reasons.append(f"off the table: the posed reference {where} the table plane (limit "
+                       f"{cfg.max_table_gap_m * 1000:.0f} mm); it may have slid along a weakly constrained "
+                       "direction (e.g. a slab's seen top matched to its hidden bottom)")
+    if cam_centres_w is not None and len(cam_centres_w):
+        vals["back_face_fraction"] = back_face_fraction(dist, obs_pts_w, T_wo, cam_centres_w, cfg.inlier_dist_m)
+        if vals["back_face_fraction"] > cfg.max_back_face_fraction:
+            reasons.append(f"back faces: {vals['back_face_fraction']:.0%} of the matched points lie on reference "
+                           f"faces no camera faces (limit {cfg.max_back_face_fraction:.0%}): a surface matched "
+                           "to the wrong side of the object")
+    return reasons, vals
+
+
+def reseat_on_table(obs_pts_w: np.ndarray, ref: RefPoints, dist: SurfaceDistance, T_wo: np.ndarray,
+                    plane_w: np.ndarray, cfg) -> tuple[np.ndarray, FitQuality]:
+    """Drop a pose that floats above (or sinks into) the table onto it, along the table normal, and
+    refine it by the multi-stage ICP again: a slab's top and bottom are parallel, so ICP can settle
+    with the seen top on the hidden bottom; started on the table it finds the top. (T_wo, quality)."""
+    T0 = make_T(t=-table_gap_m(dist, T_wo, plane_w) * np.asarray(plane_w[:3], np.float64)) @ T_wo
+    T_ow = icp_point_to_plane(obs_pts_w, ref, inv_T(T0), cfg.icp_voxels_m, cfg.icp_max_dist_m, cfg.icp_iterations)
+    return inv_T(T_ow), fit_quality(dist, obs_pts_w, T_ow, cfg.inlier_dist_m)
+
+
 def register_automatic(obs_pts_w: np.ndarray, plane_w: np.ndarray, ref: RefPoints, dist: SurfaceDistance,
-                       cfg) -> RegistrationResult:
+                       cfg, cam_centres_w: np.ndarray | None = None) -> RegistrationResult:
     """FPFH + RANSAC, then a yaw search about the table normal (upright hypotheses standing on the
     table, each refined by coarse ICP), then multi-stage ICP on the best; ``T_wo`` out.
+    A winner off the table is re-seated on it and refined again; it is kept when it then passes the
+    plausibility checks and fits within ``ambiguity_margin`` of the original.
 
-    ``obs_pts_w`` (N, 3) object points in the world, ``plane_w`` [n, d] with n up."""
+    ``obs_pts_w`` (N, 3) object points in the world, ``plane_w`` [n, d] with n up,
+    ``cam_centres_w`` (M, 3) the cameras' centres (for the back-face check; None skips it)."""
     up, d = plane_w[:3], plane_w[3]
     T_ow_f = fpfh_ransac(obs_pts_w, ref, cfg.fpfh_voxel_m, cfg.ransac_max_iterations, cfg.ransac_confidence, cfg.seed)
     R0 = align_up(inv_T(T_ow_f)[:3, :3], up)
@@ -195,7 +265,21 @@ def register_automatic(obs_pts_w: np.ndarray, plane_w: np.ndarray, ref: RefPoint
         finals.append(Hypothesis(inv_T(T_ow), fit_quality(dist, obs_pts_w, T_ow, cfg.inlier_dist_m), h.yaw_deg, h.source))
     finals.sort(key=lambda h: (-h.quality.fitness, h.quality.inlier_rmse_m))
     win = finals[0]
-    reasons = _suspicion(win.quality, cfg)
+    plaus, vals = _plausibility(dist, obs_pts_w, win.T_wo, plane_w, cam_centres_w, cfg)
+    reseat = None
+    if cfg.reseat_on_table and abs(vals["table_gap_m"]) > cfg.max_table_gap_m:
+        T2, q2 = reseat_on_table(obs_pts_w, ref, dist, win.T_wo, plane_w, cfg)
+        p2, v2 = _plausibility(dist, obs_pts_w, T2, plane_w, cam_centres_w, cfg)
+        kept = not p2 and q2.fitness >= win.quality.fitness - cfg.ambiguity_margin
+        reseat = {"table_gap_before_m": vals["table_gap_m"], "fitness_before": win.quality.fitness,
+                  "T_wo_before": win.T_wo, "fitness_after": q2.fitness, **{f"{k}_after": x for k, x in v2.items()},
+                  "kept": bool(kept)}
+        if kept:
+            win, plaus, vals = Hypothesis(T2, q2, win.yaw_deg, win.source + "+reseat"), p2, v2
+        else:
+            plaus.append(f"re-seated on the table it does not settle (fitness {q2.fitness:.3f} vs "
+                         f"{win.quality.fitness:.3f}{'; ' + p2[0].split(':')[0] if p2 else ''})")
+    reasons = _suspicion(win.quality, cfg) + plaus
     runner = finals[1] if len(finals) > 1 else None
     if runner is not None and runner.quality.fitness >= win.quality.fitness - cfg.ambiguity_margin \
             and geodesic_angle_deg(runner.T_wo[:3, :3], win.T_wo[:3, :3]) > cfg.ambiguity_min_deg:
@@ -203,7 +287,7 @@ def register_automatic(obs_pts_w: np.ndarray, plane_w: np.ndarray, ref: RefPoint
         reasons.append(f"ambiguous: a pose rotated {ang:.0f} deg fits almost as well (fitness "
                        f"{runner.quality.fitness:.3f} vs {win.quality.fitness:.3f})")
     details = {"fpfh_T_wo": inv_T(T_ow_f), "winner_source": win.source, "winner_yaw_deg": win.yaw_deg,
-               "hypotheses": len(hyps)}
+               "hypotheses": len(hyps), **vals, "reseat": reseat}
     return RegistrationResult(win.T_wo, win.quality, "fpfh_ransac+yaw_search+icp", bool(reasons), reasons, runner, details)
 
 

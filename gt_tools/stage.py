@@ -48,7 +48,7 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
         ref_o, scene_w = P.resolve_world(pairs, picks_path, cam, traj, lambda k: s.read_depth_m(pos[k]))
         res = register.register_from_picks(ref_o, scene_w, loc.object_pts_w, ref, dist, cfg)
     else:
-        res = register.register_automatic(loc.object_pts_w, loc.plane_w, ref, dist, cfg)
+        res = register.register_automatic(loc.object_pts_w, loc.plane_w, ref, dist, cfg, T_all[:, :3, 3])
     out = {"reference_mesh": rel_or_abs(reference, s.root), "T_wo": res.T_wo, "method": res.method,
            "fitness": res.quality.fitness, "inlier_rmse_m": res.quality.inlier_rmse_m,
            "median_dist_m": res.quality.median_dist_m, "suspect": res.suspect, "reasons": res.reasons,
@@ -126,7 +126,7 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
             pairs = P.load_picks(picks_path) if picks_path is not None else None
             method, T_om, q = align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg)
             pts_o = transform_points(T_om, np.asarray(part_mesh.vertices))
-            T_op, size = parts.canonical_box(pts_o, cls, hints, ref_mesh)
+            T_op, size = parts.canonical_box(pts_o, cls, hints, ref_mesh, np.asarray(part_mesh.faces))
             suspect = q.fitness < cfg.min_fitness
             out.update({"T_op": T_op, "size_m": size, "mesh": str(Path(mesh_path).resolve()), "T_o_mesh": T_om,
                         "method": method, "fitness": q.fitness, "inlier_rmse_m": q.inlier_rmse_m,
@@ -150,7 +150,7 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
             sub = parts.submesh(ref_mesh, faces)
             hints = {**(ex.get("hints") or {}), **(hints or {})}
             hints.setdefault("outward", n.tolist())
-            T_op, size = parts.canonical_box(np.asarray(sub.vertices), cls, hints, ref_mesh)
+            T_op, size = parts.canonical_box(np.asarray(sub.vertices), cls, hints, ref_mesh, np.asarray(sub.faces))
             thick = float(ex.get("thickness_m", 0.0))
             if thick > 0:  # the surface is the front; the box extends behind it
                 k = int(np.argmax(np.abs(T_op[:3, :3].T @ n)))
