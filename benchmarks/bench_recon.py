@@ -123,7 +123,7 @@ def mesh_chamfer(s, mesh, T_true_est: np.ndarray) -> dict:
 
 def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
     from core.session import Session
-    from recon import fuse_session, poses_after_loop_closure, track_session
+    from recon import fuse_session, poses_after_loop_closure, refine_session, track_session
     from recon.config import ReconConfig
     from recon.evaluate import ate
 
@@ -138,17 +138,19 @@ def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
     poses = closed if cfg.loop_closure else chain
     used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
             for T, t in zip(poses, tracks)]
-    mesh, t_fuse = fuse_session(s, poses, used, cfg, depths)
+    mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths)
     timing.update(t_fuse)
+    refined, _, t_refine = refine_session(tracks, poses, surface, mesh, cfg)  # moves the mesh with the world
+    timing["refine"] += t_refine
     out = {"session": root.name, "frames": len(s), "size": f"{s.depth_camera.width_px}x{s.depth_camera.height_px}",
            "tracked": sum(T is not None for T in poses), "fused": int(sum(used)), "loops": len(loops),
            "relocalised": sum(t.relocalised is not None for t in tracks),
            "degenerate": sum(t.degenerate for t in tracks),
-           "ate_chain_m": ate(chain, gt)[0], "ate_closed_m": ate(closed, gt)[0],
+           "ate_chain_m": ate(chain, gt)[0], "ate_closed_m": ate(closed, gt)[0], "ate_refined_m": ate(refined, gt)[0],
            "ms_per_frame": {k: 1000 * v / len(s) for k, v in timing.items()}}
     out["ms_per_frame"]["total"] = sum(out["ms_per_frame"].values())
     if with_mesh:
-        out.update(mesh_chamfer(s, mesh, ate(poses, gt)[1]))
+        out.update(mesh_chamfer(s, mesh, ate(refined, gt)[1]))
     if not skip_open3d:
         t0 = time.perf_counter()
         out["ate_open3d_m"] = ate(open3d_odometry(s), gt)[0]
@@ -160,11 +162,17 @@ def fmt_mm(v) -> str:
     return "-" if v is None else f"{v * 1000:.2f}"
 
 
-def verdict(rows: list[dict], peak_mb: float) -> str:
-    """Which targets this run met, in words (computed, not typed)."""
+def final_key() -> str:
+    """The ATE column of the trajectory `recon` writes with its defaults."""
     from recon.config import ReconConfig
 
-    key = "ate_closed_m" if ReconConfig().loop_closure else "ate_chain_m"
+    c = ReconConfig()
+    return "ate_refined_m" if c.refine else "ate_closed_m" if c.loop_closure else "ate_chain_m"
+
+
+def verdict(rows: list[dict], peak_mb: float) -> str:
+    """Which targets this run met, in words (computed, not typed)."""
+    key = final_key()
     syn = [r for r in rows if "chamfer_m" in r]
     real = [r for r in rows if "chamfer_m" not in r]
     out = []
@@ -184,45 +192,53 @@ def verdict(rows: list[dict], peak_mb: float) -> str:
                              "frames, longer keyframe baselines, loop closure, looser loop checks (eigenvalue ratio "
                              "0.002, 40 cm / 45 deg: the laptop's true loops are now accepted), a coloured-ICP "
                              "refinement of every edge (rejected: far worse on the button panel, ~3 s a frame; "
-                             "docs/recon.md). Tracking keeps the paper's "
-                             "geometry-only ICP; flat, low-relief objects (laptop, button panel) drift most "
-                             "and their loop edges remove only part of the drift. Open3D's RGB-D odometry with defaults "
+                             "docs/recon.md), a frame-to-model refinement after loop closure with the table held to "
+                             "one world plane (adopted; smoothing its corrections along the trajectory, re-fusing "
+                             "and refining twice, and the fused table as target were not better: docs/recon.md). "
+                             "Tracking keeps the paper's geometry-only ICP. Flat, low-relief objects (laptop, button "
+                             "panel) drift most in tracking; the symmetric bucket's yaw is left to the loop-closed "
+                             "poses by the degeneracy check. Open3D's RGB-D odometry with defaults "
                              "reports success on pairs it gets badly wrong (the tote: metres).")
 
 
 def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
     from recon.config import ReconConfig
 
-    lc = ReconConfig().loop_closure
-    lines = ["Defaults of `ReconConfig` (loop closure " + ("on" if lc else "off") + " by default). "
+    c = ReconConfig()
+    lines = ["Defaults of `ReconConfig` (loop closure " + ("on" if c.loop_closure else "off") + ", frame-to-model "
+             "refinement " + ("on" if c.refine else "off") + " by default; the Open3D ratio and the verdict use the "
+             "default's ATE). "
              "ATE: rigid alignment (Kabsch, no scale) of estimated to true camera positions, RMSE. "
              "Open3D: `o3d.pipelines.odometry.compute_rgbd_odometry` with its defaults, frame to frame, "
              "chained, on the same frames (colour registered to depth). Chamfer: fused mesh vs the true "
              "object, point to surface both ways, object box + 1 cm above the table, truth side only where "
              "a true camera sees it.\n",
              "| session | size | frames tracked / fused | loops | reloc. | degen. | ATE chain mm | ATE loop-closed mm "
-             "| ATE Open3D mm | Open3D / ours | Chamfer mm (acc. / compl.) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| ATE refined mm | ATE Open3D mm | Open3D / ours | Chamfer mm (acc. / compl.) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        ours = r["ate_closed_m"] if lc else r["ate_chain_m"]
+        ours = r.get(final_key(), r["ate_closed_m"])  # rows of runs before the refinement lack it
         o3 = r.get("ate_open3d_m")
         ratio = "-" if o3 is None else f"{o3 / ours:.1f}x"
         ch = "-" if "chamfer_m" not in r else (f"{r['chamfer_m'] * 1000:.2f} ({r['accuracy_m'] * 1000:.2f} / "
                                                f"{r['completeness_m'] * 1000:.2f})")
         lines.append(f"| {r['session']} | {r['size']} | {r['tracked']}/{r['frames']} / {r['fused']} | {r['loops']} "
                      f"| {r['relocalised']} | {r['degenerate']} | {fmt_mm(r['ate_chain_m'])} | "
-                     f"{fmt_mm(r['ate_closed_m'])} | {fmt_mm(o3)} | {ratio} | {ch} |")
+                     f"{fmt_mm(r['ate_closed_m'])} | {fmt_mm(r.get('ate_refined_m'))} | {fmt_mm(o3)} | {ratio} | {ch} |")
     syn = [r for r in rows if "chamfer_m" in r]
     if syn:
         mean = lambda k: float(np.mean([r[k] for r in syn]))
         lines += ["", f"Synthetic mean: ATE chain {mean('ate_chain_m') * 1000:.2f} mm, loop-closed "
-                      f"{mean('ate_closed_m') * 1000:.2f} mm (target <= 3 mm); Chamfer {mean('chamfer_m') * 1000:.2f} mm "
+                      f"{mean('ate_closed_m') * 1000:.2f} mm, refined "
+                      f"{(mean('ate_refined_m') * 1000 if 'ate_refined_m' in syn[0] else float('nan')):.2f} mm "
+                      f"(target <= 3 mm); Chamfer {mean('chamfer_m') * 1000:.2f} mm "
                       f"(target <= 3 mm)."]
         keys = list(syn[0]["ms_per_frame"])
         lines += ["", "Milliseconds per frame at " + syn[0]["size"] + " (mean over the synthetic sessions; "
                   "preprocess = read + crop + plane + downsample, icp = tracking incl. normals of keyframes and "
                   "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read colour and "
-                  "register it to depth (depth is kept from tracking), fusion = TSDF integration, mesh_extraction once per scan):", "",
+                  "register it to depth (depth is kept from tracking), fusion = TSDF integration, mesh_extraction once per scan, "
+                  "refine = the model's surface points + frame-to-model ICP of every frame):", "",
                   "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
                   "| " + " | ".join(f"{np.mean([r['ms_per_frame'][k] for r in syn]):.1f}" for k in keys) + " |",
                   "", "Target: total <= 250 ms per frame (4 FPS capture)."]

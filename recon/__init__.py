@@ -70,7 +70,8 @@ def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
 
 def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=None):
     """Pass 2: integrate every frame marked ``used`` at its pose; ``depths`` are the cropped raw depth
-    images from ``track_session``. Returns (mesh, timings_s)."""
+    images from ``track_session``. Returns (mesh, surface points with normals for the frame-to-model
+    refinement or None when cfg.refine is off, timings_s)."""
     from .fusion import ColorToDepth, TSDFFusion
 
     register_color = ColorToDepth(s.depth_camera, s.color_camera, s.T_kc)
@@ -88,7 +89,44 @@ def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=Non
         _progress(progress, "fusion", i + 1, len(s))
     t0 = time.perf_counter()
     mesh = fusion.mesh()
-    return mesh, {"fusion_prepare": t_read, "fusion": t_fuse, "mesh_extraction": time.perf_counter() - t0}
+    t_mesh = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    surface = fusion.surface() if cfg.refine else None
+    return mesh, surface, {"fusion_prepare": t_read, "fusion": t_fuse, "mesh_extraction": t_mesh,
+                           "refine": time.perf_counter() - t0}
+
+
+def refine_session(tracks, poses, surface, mesh, cfg: ReconConfig):
+    """Frame-to-model refinement (recon.refine) of the loop-closed ``poses`` against the fused
+    ``surface``, then the world moved back onto the first tracked camera, ``mesh`` with it (in place).
+    Returns (poses, per-frame translation corrections in metres or None, seconds)."""
+    from .refine import refine_poses
+
+    t0 = time.perf_counter()
+    if surface is None:
+        return poses, [None] * len(poses), 0.0
+    poses, moved = refine_poses(poses, [t.cloud for t in tracks], surface, cfg)
+    first = next((T for T in poses if T is not None), None)
+    if first is not None:
+        T0_inv = inv_T(first)
+        poses = [None if T is None else T0_inv @ T for T in poses]
+        mesh.transform(T0_inv)
+    return poses, moved, time.perf_counter() - t0
+
+
+def _frame_records(s: Session, poses, tracks, used, moved) -> list[dict]:
+    frames = []
+    for i, (T, t, u, m) in enumerate(zip(poses, tracks, used, moved)):
+        reason = t.dropped_reason
+        if T is not None and not u:
+            reason = f"failed the fusion gate (fitness {t.fitness:.2f}, inlier RMSE {t.inlier_rmse_m * 1000:.1f} mm)"
+        frames.append({"index": s.frames[i]["index"], "T_wc": None if T is None else T.tolist(),
+                       "used_for_fusion": bool(u), "fitness": float(t.fitness),
+                       "inlier_rmse_m": None if not np.isfinite(t.inlier_rmse_m) else float(t.inlier_rmse_m),
+                       "dropped_reason": reason, "relocalised": t.relocalised, "degenerate": bool(t.degenerate),
+                       "eig_ratio": None if not np.isfinite(t.eig_ratio) else float(t.eig_ratio),
+                       "keyframe": bool(t.is_keyframe), "refine_m": m})
+    return frames
 
 
 def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
@@ -110,34 +148,29 @@ def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
     timing["loop_closure"] = time.perf_counter() - t0
     used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
             for T, t in zip(poses, tracks)]
-    frames = []
-    for i, (T, t, u) in enumerate(zip(poses, tracks, used)):
-        reason = t.dropped_reason
-        if T is not None and not u:
-            reason = f"failed the fusion gate (fitness {t.fitness:.2f}, inlier RMSE {t.inlier_rmse_m * 1000:.1f} mm)"
-        frames.append({"index": s.frames[i]["index"], "T_wc": None if T is None else T.tolist(),
-                       "used_for_fusion": bool(u), "fitness": float(t.fitness),
-                       "inlier_rmse_m": None if not np.isfinite(t.inlier_rmse_m) else float(t.inlier_rmse_m),
-                       "dropped_reason": reason, "relocalised": t.relocalised, "degenerate": bool(t.degenerate),
-                       "eig_ratio": None if not np.isfinite(t.eig_ratio) else float(t.eig_ratio),
-                       "keyframe": bool(t.is_keyframe)})
     n_tracked = sum(T is not None for T in poses)
     summary = {"frames": n, "tracked": n_tracked, "fused": int(sum(used)),
                "keyframes": len(tracker.keyframes), "loop_edges": len(loops),
                "relocalised": sum(t.relocalised is not None for t in tracks),
                "degenerate": sum(t.degenerate for t in tracks)}
     out_dir = s.recon_dir
-    traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
     if n_tracked < MIN_TRACKED_FRACTION * n or sum(used) == 0:
-        write_json_atomic(out_dir / "trajectory.json", traj)
+        frames = _frame_records(s, poses, tracks, used, [None] * n)
+        write_json_atomic(out_dir / "trajectory.json",
+                          {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary})
         raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused; "
                            f"see dropped_reason in {out_dir / 'trajectory.json'} and loosen the crop "
                            f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
-    mesh, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
+    mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
     timing.update(t_fuse)
+    poses, moved, t_refine = refine_session(tracks, poses, surface, mesh, cfg)
+    timing["refine"] += t_refine
+    summary["refined"] = sum(m is not None for m in moved)
     summary["timing_s"] = timing
     summary["mesh_vertices"] = len(mesh.vertices)
     summary["mesh_triangles"] = len(mesh.triangles)
+    frames = _frame_records(s, poses, tracks, used, moved)
+    traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
     write_with_temp(out_dir / "mesh.ply", lambda p: o3d.io.write_triangle_mesh(p, mesh))
     write_json_atomic(out_dir / "trajectory.json", traj)
     return {**summary, "trajectory": str(out_dir / "trajectory.json"), "mesh": str(out_dir / "mesh.ply")}

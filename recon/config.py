@@ -90,6 +90,32 @@ class ReconConfig:
     The flat laptop's true loops have ratios 0.003 and were refused at 0.005 (ATE 7.7 mm, 5.8-6.2 mm
     with them); the edge's information matrix already gives its weak direction little weight."""
 
+    # ---- frame-to-model refinement (beyond the paper) ------------------------------------
+    refine: bool = True
+    """After loop closure and fusion, register every frame once more against the fused model's surface
+    (table removed) from its loop-closed pose; the mesh is the model, the trajectory the refined poses
+    (docs/recon.md: mean synthetic ATE 6.2 -> 2.9 mm on the benchmark's 5 scans without the table
+    plane, 2.6 mm with it; bucket 4.3 mm still misses 3 mm)."""
+    refine_table: bool = True
+    """The refinement also holds each frame's table points (RANSAC inliers at plane_voxel_m) to the one
+    world table plane, the median of the frames' planes: it pins height and tilt of flat views
+    (docs/recon.md: button panel 3.4 -> 1.8 mm, laptop 3.6 -> 2.9 mm)."""
+    refine_table_voxel_m: float = 0.02
+    """Voxel of the table points on both sides of the refinement (a plane needs few points; at
+    plane_voxel_m, 1 cm, the refinement took 50 % longer for 0.05-0.1 mm less ATE; at 3 cm the
+    plane held too weakly: button panel 2.7 mm)."""
+    refine_max_dist_m: float = 0.01
+    """Correspondence distance of the refinement's single point-to-plane ICP stage (the loop-closed
+    poses are within millimetres of the model; 6 mm and 1 cm measured alike, two stages at 1.5 cm
+    and 8 mm no better)."""
+    refine_iterations: int = 10
+    """ICP iterations of the refinement (it starts within millimetres: 10 and 20 gave the same ATE on
+    the laptop and button-panel scans, 10 in about 70 % of the time)."""
+    refine_model_voxel_m: float = 0.006
+    """The model surface is downsampled to this voxel before the refinement (0: not at all): the
+    search tree over all of the model is built once per frame, and 6 mm measured as accurate as the
+    full 4 mm surface in less than half the time."""
+
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
     voxel_size_m: float = 0.004
     """TSDF voxel size."""

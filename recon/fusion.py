@@ -88,6 +88,11 @@ class TSDFFusion:
         blocks = self.vbg.compute_unique_block_coordinates(depth, self.K, T_cw, 1.0, self.cfg.depth_max_m, trunc)
         self.vbg.integrate(blocks, depth, color, self.K, T_cw, 1.0, self.cfg.depth_max_m, trunc)
 
+    def surface(self) -> o3d.geometry.PointCloud:
+        """The fused surface as a legacy point cloud with normals (world frame): zero crossings of
+        voxels observed with at least weight_threshold, as the mesh."""
+        return self.vbg.extract_point_cloud(weight_threshold=self.cfg.weight_threshold).to_legacy()
+
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """Legacy triangle mesh in the world frame with vertex normals and colours (0-1 floats)."""
         m = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.weight_threshold).to_legacy()

@@ -145,6 +145,7 @@ class FrameTrack:
     keyframe: int | None = None
     T_kf_c: np.ndarray | None = None
     is_keyframe: bool = False
+    cloud: TrackingCloud | None = None  # kept for the frame-to-model refinement (recon.refine)
 
 
 def rigid(T: np.ndarray) -> np.ndarray:
@@ -193,7 +194,7 @@ class Tracker:
             self.keyframes.append(Keyframe(pos, np.eye(4), cloud))
             self._last = (pos, np.eye(4))
             self._plane_w = cloud.plane
-            return FrameTrack(np.eye(4), 1.0, 0.0, 1.0, keyframe=0, T_kf_c=np.eye(4), is_keyframe=True)
+            return FrameTrack(np.eye(4), 1.0, 0.0, 1.0, keyframe=0, T_kf_c=np.eye(4), is_keyframe=True, cloud=cloud)
         last_pos, T_last = self._last
         gap = pos - last_pos
         T_prior = self.predict(pos)
@@ -215,7 +216,7 @@ class Tracker:
                 return FrameTrack(None, dropped_reason=f"tracking lost ({why}); re-localisation failed")
         T_wc = rigid(kf.T_wc @ r.T_ts)
         out = FrameTrack(T_wc, r.fitness, r.inlier_rmse_m, r.eig_ratio, r.degenerate, relocalised,
-                         keyframe=kid, T_kf_c=r.T_ts)
+                         keyframe=kid, T_kf_c=r.T_ts, cloud=cloud)
         self._velocity = inv_T(T_last) @ T_wc if gap == 1 else np.eye(4)
         self._last = (pos, T_wc)
         if cloud.plane is not None:

@@ -1,7 +1,7 @@
 """Depth image -> cropped tracking cloud in the camera frame (with normals), table plane removed."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
@@ -35,15 +35,16 @@ def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, hint: np.ndarray | None
     With ``hint`` (4,) (the table predicted from the previous frames) only points within
     plane_hint_m of it are searched and the plane must lie within plane_hint_deg of it, so a large
     face of the object is never taken for the table. Returns (plane (4,) [a, b, c, d], unit normal,
-    or None; fraction of the voxel cloud on it)."""
+    or None; fraction of the voxel cloud on it; (M, 3) its inliers in the voxel cloud, empty if None)."""
+    none = np.zeros((0, 3))
     if len(pts_c) < 3:
-        return None, 0.0
+        return None, 0.0, none
     small = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c)).voxel_down_sample(cfg.plane_voxel_m).points)
     n_all = len(small)
     if hint is not None:
         small = small[np.abs(small @ hint[:3] + hint[3]) < cfg.plane_hint_m]
     if len(small) < 10:
-        return None, 0.0
+        return None, 0.0, none
     o3d.utility.random.seed(seed)  # reproducible RANSAC
     plane, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(small)).segment_plane(
         cfg.plane_distance_m, 3, cfg.plane_iterations)
@@ -54,7 +55,7 @@ def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, hint: np.ndarray | None
         ok = fraction >= cfg.plane_min_fraction
     else:
         ok = abs(plane[:3] @ hint[:3]) > np.cos(np.radians(cfg.plane_hint_deg)) and fraction >= 0.02
-    return (plane, fraction) if ok else (None, fraction)
+    return (plane, fraction, small[inliers]) if ok else (None, fraction, none)
 
 
 def plane_to_frame(plane_b: np.ndarray, T_ab: np.ndarray) -> np.ndarray:
@@ -66,7 +67,8 @@ def plane_to_frame(plane_b: np.ndarray, T_ab: np.ndarray) -> np.ndarray:
 @dataclass
 class TrackingCloud:
     """One frame's tracking clouds in its camera frame: ``fine`` at track_voxel_m, ``coarse`` at
-    twice that. ``plane`` is the removed plane or None. Normals (facing the camera) are computed
+    twice that. ``plane`` is the removed plane or None, ``table_pts`` (M, 3) the plane's inliers at
+    plane_voxel_m (for the frame-to-model refinement; empty without a plane). Normals (facing the camera) are computed
     only when the frame serves as an ICP target (``ensure_normals``): most frames never do."""
     fine: o3d.geometry.PointCloud
     coarse: o3d.geometry.PointCloud
@@ -74,6 +76,7 @@ class TrackingCloud:
     plane_fraction: float
     normal_radius_m: float
     voxel_m: float  # of the fine cloud; the coarse one has twice this
+    table_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __len__(self) -> int:
         return len(self.fine.points)
@@ -93,12 +96,12 @@ def tracking_cloud(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig,
     """Tracking cloud of a *cropped* (H, W) depth image (see ``crop_depth``), camera frame, with the
     table plane removed (``plane_hint``: the predicted table plane in this camera frame, or None)."""
     pts_c, _ = cam.back_project(depth_m, stride=cfg.pixel_stride)
-    plane, fraction = None, 0.0
+    plane, fraction, table = None, 0.0, np.zeros((0, 3))
     if cfg.plane_removal:
-        plane, fraction = fit_table_plane(pts_c, cfg, plane_hint)
+        plane, fraction, table = fit_table_plane(pts_c, cfg, plane_hint)
         if plane is not None:
             pts_c = pts_c[np.abs(pts_c @ plane[:3] + plane[3]) > cfg.plane_distance_m]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c))
     fine = pcd.voxel_down_sample(cfg.track_voxel_m)
     return TrackingCloud(fine, fine.voxel_down_sample(2 * cfg.track_voxel_m), plane, fraction,
-                         cfg.normal_radius_m, cfg.track_voxel_m)
+                         cfg.normal_radius_m, cfg.track_voxel_m, table)

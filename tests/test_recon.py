@@ -18,7 +18,7 @@ from capture.synth import run as synth_run
 from core.camera import PinholeCamera
 from core.se3 import inv_T, is_rigid, make_T, transform_points
 from core.session import Session
-from recon import poses_after_loop_closure, run, track_session
+from recon import fuse_session, poses_after_loop_closure, refine_session, run, track_session
 from recon.config import ReconConfig
 from recon.evaluate import ate, chamfer_m
 from recon.fusion import ColorToDepth, color_in_depth
@@ -59,8 +59,9 @@ def test_synthetic_scan_trajectory(synth):
     poses = _poses(traj)
     assert np.allclose(poses[0], np.eye(4), atol=1e-9)  # world frame = first camera frame
     err, _, per_frame = ate(poses, Session.load(root).gt_T_wc())
-    # 256x192 depth and 9-degree steps: measured 5-6 mm; the full-resolution 120-frame benchmark is
-    # the 3 mm target. 12 mm leaves room for thread-order differences and still fails on real drift.
+    # 256x192 depth and 9-degree steps: measured 5-6 mm loop-closed, 3.2 mm refined; the full-resolution
+    # 120-frame benchmark is the 3 mm target. 12 mm leaves room for thread-order differences and still
+    # fails on real drift.
     assert err < 0.012, f"ATE {err * 1000:.1f} mm"
     assert per_frame.max() < 0.025
 
@@ -100,6 +101,23 @@ def test_loop_closure_corrects_the_orbit(synth):
     assert any(lp["frames"][0] == 0 and lp["frames"][1] >= FRAMES - 5 for lp in loops)  # end meets start
     e_chain, e_closed = ate(chain, s.gt_T_wc())[0], ate(closed, s.gt_T_wc())[0]
     assert e_closed < e_chain, (e_closed, e_chain)  # measured 8.9 -> 5.7 mm
+
+
+def test_refinement_reduces_the_scan_error(synth):
+    """The quarter-resolution drawer-cabinet orbit of test_recon: the refined trajectory is closer to
+    the truth than the loop-closed one it starts from, and the world stays on the first camera."""
+    root, _ = synth
+    s = Session.load(root)
+    cfg = ReconConfig()
+    tracks, tracker, _, depths = track_session(s, cfg)
+    closed, _ = poses_after_loop_closure(tracks, tracker, cfg)
+    mesh, surface, _ = fuse_session(s, closed, [T is not None for T in closed], cfg, depths)
+    refined, moved, _ = refine_session(tracks, closed, surface, mesh, cfg)
+    e_closed, e_refined = ate(closed, s.gt_T_wc())[0], ate(refined, s.gt_T_wc())[0]
+    assert np.allclose(refined[0], np.eye(4), atol=1e-9)
+    assert sum(m is not None for m in moved) >= 0.9 * len(moved)
+    # measured 5.6 -> 3.2 mm (three runs alike); 0.8 x fails when the refinement does little or nothing
+    assert e_refined < 0.8 * e_closed, (e_closed, e_refined)
 
 
 def test_relocalisation_and_dropped_frames(synth, tmp_path):
