@@ -84,7 +84,7 @@ def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=Non
             depth_m = depths[i].astype(np.float32) * scale  # same values crop_depth gave in pass 1
             rgb = register_color(s.read_color(i), depth_m)
             t1 = time.perf_counter()
-            fusion.integrate(depth_m, rgb, poses[i])
+            fusion.integrate(depths[i], rgb, poses[i], 1.0 / s.depth_scale_m)  # raw uint16: no float copies
             t_read, t_fuse = t_read + t1 - t0, t_fuse + time.perf_counter() - t1
         _progress(progress, "fusion", i + 1, len(s))
     t0 = time.perf_counter()

@@ -95,7 +95,7 @@ class ReconConfig:
     """After loop closure and fusion, register every frame once more against the fused model's surface
     (table removed) from its loop-closed pose; the mesh is the model, the trajectory the refined poses
     (docs/recon.md: mean synthetic ATE 6.2 -> 2.9 mm on the benchmark's 5 scans without the table
-    plane, 2.6 mm with it; bucket 4.3 mm still misses 3 mm)."""
+    plane, 2.6 mm with it; the bucket, 4.3 mm, still misses 3 mm, the drawer cabinet is at 2.9-3.1)."""
     refine_table: bool = True
     """The refinement also holds each frame's table points (RANSAC inliers at plane_voxel_m) to the one
     world table plane, the median of the frames' planes: it pins height and tilt of flat views

@@ -254,3 +254,27 @@ def test_bad_input(synth, tmp_path):
 
     res = _cli(tmp_path / "missing")
     assert res.exit_code == 1 and "not found" in res.output
+
+
+def test_fusion_raw_depth_matches_metres():
+    """Raw uint16 depth with its units (Open3D's uint16 + uint8 path) fuses the same surface and colour
+    as float metres (its float + float path); wrong units would put the surface elsewhere."""
+    from recon.fusion import TSDFFusion
+
+    cam = PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    v, u = np.mgrid[0:48, 0:64]
+    raw = (2000 + 4 * u + 2 * v).astype(np.uint16)  # a tilted plane ~0.5 m away in 0.25 mm units
+    rgb = np.dstack([u * 4, v * 5, np.full_like(u, 90)]).astype(np.uint8)
+    meshes = []
+    for depth, units in ((raw, 4000.0), (raw.astype(np.float32) / 4000.0, 1.0)):
+        f = TSDFFusion(cam, ReconConfig(weight_threshold=1.0))
+        for dx in (0.0, 0.004):  # two views so the surface has weight
+            f.integrate(depth, rgb, make_T(None, [dx, 0.0, 0.0]), units)
+        meshes.append(f.mesh())
+    (va, ca), (vb, cb) = [(np.asarray(m.vertices), np.asarray(m.vertex_colors)) for m in meshes]
+    assert len(va) > 100 and len(va) == len(vb)
+    from scipy.spatial import cKDTree
+
+    d, j = cKDTree(va).query(vb)
+    assert d.max() < 1e-6 and np.abs(ca[j] - cb).max() < 1e-5
+    assert abs(np.median(va[:, 2]) - 0.55) < 0.05  # at the plane's depth in metres
