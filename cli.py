@@ -336,7 +336,8 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
                 steps: Optional[int] = typer.Option(None, help="Training steps (default: the config's)."),
                 device: str = typer.Option("cpu", help="cpu or cuda."),
                 resume: bool = typer.Option(False, help="Continue the run in --out from its last checkpoint."),
-                time_limit_min: Optional[float] = typer.Option(None, help="Stop (and save) after this many minutes.")):
+                time_limit_min: Optional[float] = typer.Option(None, help="Stop (and save) after this many minutes."),
+                init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning; same model settings).")):
     """Train SAFAG (progress bar, periodic checkpoints, resumable; config saved beside the weights)."""
     from tqdm import tqdm
 
@@ -352,7 +353,7 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
 
     try:
         res = train.run(out, data, cfg, tcfg, device=device, resume=resume, progress=progress,
-                        time_limit_s=None if time_limit_min is None else 60 * time_limit_min)
+                        time_limit_s=None if time_limit_min is None else 60 * time_limit_min, init=init)
     finally:
         bar.close()
     typer.echo(f"{res['steps']} steps in {res['time_s'] / 60:.1f} min; weights: {res['checkpoint']}")

@@ -17,6 +17,8 @@ from core.io import write_bytes_atomic
 from .config import SafagConfig
 
 FORMAT = "safag-checkpoint"
+# SafagConfig switches newer than the first checkpoints: a saved config without one predates it (off)
+NEWER_SWITCHES = ("fixed_noise", "camera_prior", "slot_scores")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "safag_default.pt"
 
 
@@ -51,7 +53,8 @@ def load_checkpoint(path=None, device: str = "cpu"):
     from .net import SAFAG
 
     obj = read_checkpoint(path or DEFAULT_CHECKPOINT)
-    cfg = SafagConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in obj["config"].items()})
+    cfg = SafagConfig(**{**{k: False for k in NEWER_SWITCHES},
+                         **{k: tuple(v) if isinstance(v, list) else v for k, v in obj["config"].items()}})
     model = SAFAG(cfg)
     try:
         model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()})

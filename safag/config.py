@@ -23,6 +23,9 @@ class SafagConfig:
     symmetry_aware: bool = True              # False: the plain-angle ablation for every class
     pca_canonical: bool = True               # rotate the input into its PCA frame first (docs/model.md)
     chamfer_tau: float = 0.05                # mirror-consistency score scale (normalised units)
+    fixed_noise: bool = True                 # training uses the fixed noise buffer too (docs/model.md)
+    camera_prior: bool = True                # the camera's up and view directions are an input (docs/model.md)
+    slot_scores: bool = True                 # each candidate slot's score also gets a logit from the feature
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ class DataConfig:
     n_points: int = 1024
     crop_px: int = 192                  # rendered window around the part
     distance_m: tuple = (0.35, 0.85)    # camera distance to the part centre
-    max_view_deg: float = 65.0          # view direction within this angle of the part's outward z
+    max_view_deg: float = 65.0          # view direction within this angle of the part's outward axis
     max_depth_error_m: float = 0.02     # part pixels whose noisy depth is further off are dropped
     min_points: int = 64                # fewer valid part pixels: draw another view
     views_per_scene: int = 2
@@ -57,6 +57,16 @@ def _crop_camera(cfg: DataConfig, window_m: float, distance_m: float) -> Pinhole
     f = min(L515_DEPTH.fx_px, cfg.crop_px * distance_m / window_m)
     c = (cfg.crop_px - 1) / 2
     return PinholeCamera(cfg.crop_px, cfg.crop_px, f, f * L515_DEPTH.fy_px / L515_DEPTH.fx_px, c, c)
+
+
+# the canonical axis that points out of the host, per CONVENTIONS.md: z for every class but the
+# drawer, whose x is the pull direction (its z is up: viewing around z saw drawers from above, where
+# the cabinet hides them, and trained the model on their top edges only)
+OUTWARD_AXIS = {"slider_drawer": 0}
+
+
+def outward_axis(cls: str) -> int:
+    return OUTWARD_AXIS.get(cls, 2)
 
 
 def _random_view(rng, p_center_w, z_part_w, cfg: DataConfig) -> np.ndarray:
@@ -92,7 +102,7 @@ def render_part_views(scene, part_index: int, rng, cfg: DataConfig, n_views: int
     for _ in range(4 * n_views):
         if len(out) == n_views:
             break
-        T_wc = _random_view(rng, T_wp[:3, 3], T_wp[:3, 2], cfg)
+        T_wc = _random_view(rng, T_wp[:3, 3], T_wp[:3, outward_axis(part.cls)], cfg)
         if T_wc is None:
             continue
         cam = _crop_camera(cfg, window_m, float(np.linalg.norm(T_wc[:3, 3] - T_wp[:3, 3])))

@@ -192,6 +192,11 @@ class SAFAG(nn.Module):
         self.gen = _mlp(H + cfg.noise_dim, 256, 256, 4)          # one shared network, all K at once
         self.enc = _mlp(20, 128, 128)
         self.refine = _mlp(H + 128 + 3 + 4, 256, 4)               # tangent offset (3) + score (1)
+        # camera prior: (up, view) directions in the canonical frame, added to the point feature
+        self.camera_embed = nn.Linear(6, H) if cfg.camera_prior else None
+        # slot scores: with fixed noise, candidate k is the same hypothesis "slot" in every sample, so
+        # which slot is right is a K-way classification of the feature (multiple-choice learning)
+        self.slot_logits = _mlp(H, 256, cfg.n_candidates) if cfg.slot_scores else None
         self.axis_logits = _mlp(H, 64, 3)
         self.mirror_normals = _mlp(H, 64, 6)
         g = torch.Generator().manual_seed(1234)
@@ -209,6 +214,24 @@ class SAFAG(nn.Module):
             R_ca = torch.eye(3, dtype=x.dtype, device=x.device).expand(x.shape[0], 3, 3)
         return x @ R_ca, R_ca, centroid, scale
 
+    def silence(self, name: str) -> None:
+        """Zero the output layer of the optional module ``name`` ("camera_embed", "slot_logits"), so
+        it adds nothing: a checkpoint trained without it then predicts exactly as before (fine-tuning)."""
+        m = getattr(self, name)
+        last = m[-1] if isinstance(m, nn.Sequential) else m
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+
+    @staticmethod
+    def camera_directions(R_ca: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+        """(B, 6): the camera's up direction (-y, OpenCV camera axes) and the unit direction from the
+        points to the camera, both in the canonical frame. Scans are taken with the camera roughly
+        level, so "up" tells a drawer's z or a door's hinge axis apart, which the PCA frame alone
+        cannot (it keeps only the points' shape)."""
+        up_c = torch.tensor([0.0, -1.0, 0.0], dtype=R_ca.dtype, device=R_ca.device).expand_as(centroid)
+        view_c = -centroid / centroid.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+        return torch.cat([(up_c[:, None] @ R_ca)[:, 0], (view_c[:, None] @ R_ca)[:, 0]], dim=-1)
+
     def forward(self, pts_c: torch.Tensor, cls_idx: torch.Tensor) -> dict:
         """pts_c (B, N, 3) camera-frame points (m), cls_idx (B,) class index (GAPart id - 1).
 
@@ -220,15 +243,23 @@ class SAFAG(nn.Module):
         x, R_ca, centroid, scale = self.canonicalise(pts_c)
         B, K = x.shape[0], cfg.n_candidates
         g = self.backbone(x)
-        h = F.relu(self.embed(torch.cat([g, F.one_hot(cls_idx, N_CLASSES).to(g.dtype)], -1)))
+        h = self.embed(torch.cat([g, F.one_hot(cls_idx, N_CLASSES).to(g.dtype)], -1))
+        if self.camera_embed is not None:
+            h = h + self.camera_embed(self.camera_directions(R_ca, centroid))
+        h = F.relu(h)
         t_a = self.trans(h)
-        noise = torch.randn(B, K, cfg.noise_dim, device=x.device) if self.training else self.eval_noise.expand(B, -1, -1)
+        # decision: candidate k keeps its noise vector (and so its identity) in training too, so its
+        # score is a learnable classification; resampled noise left the scores at chance (docs/model.md)
+        if self.training and not cfg.fixed_noise:
+            noise = torch.randn(B, K, cfg.noise_dim, device=x.device)
+        else:
+            noise = self.eval_noise.expand(B, -1, -1)
         q = F.normalize(self.gen(torch.cat([h[:, None].expand(-1, K, -1), noise], -1)), dim=-1)
         qa, qbar, r, stats = candidate_stats(q)
         ctx = F.relu(self.enc(stats))
         o = self.refine(torch.cat([h[:, None].expand(-1, K, -1), ctx[:, None].expand(-1, K, -1), r, qa], -1))
         q_ref = F.normalize(quat_mul(qa, quat_exp(0.5 * torch.tanh(o[..., :3]))), dim=-1)
-        scores = o[..., 3]
+        scores = o[..., 3] if self.slot_logits is None else o[..., 3] + self.slot_logits(h)
         w = torch.softmax(scores, dim=1)
         # aggregation: the score-weighted mean of the candidates near the best-scored one (within
         # 20 degrees; a mean across symmetric modes would land between them)

@@ -29,6 +29,13 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     cfg_run = json.loads((run_dir / "config.json").read_text())
     meta = {**ck.get("meta", {}), "command": command or "see MODEL_CARD.md", "machine": machine or machine_info(),
             "python": platform.python_version(), "data_sets": {k: list(v) for k, v in SETS.items()}}
+    if cfg_run.get("init"):  # a fine-tuning run: keep the first stage's record, count its time too
+        from .checkpoint import read_checkpoint
+
+        first = read_checkpoint(cfg_run["init"]).get("meta", {})
+        meta["init"] = {"checkpoint": cfg_run["init"], "steps": first.get("steps"), "train_time_s": first.get("train_time_s", 0),
+                        "train": first.get("train"), "command": first.get("command")}
+        meta["total_train_time_s"] = round(meta.get("train_time_s", 0) + (first.get("train_time_s") or 0), 1)
     save_checkpoint(DEFAULT_CHECKPOINT, model, meta=meta)
     if DEFAULT_CHECKPOINT.stat().st_size > 20e6:
         raise ToolkitError(f"{DEFAULT_CHECKPOINT}: {DEFAULT_CHECKPOINT.stat().st_size / 1e6:.1f} MB, over the 20 MB limit")
@@ -64,11 +71,15 @@ def render(card: dict) -> str:
         f"- Machine: {meta.get('machine')} (no GPU in this session), 1 torch thread, shared with other jobs",
         f"- Steps: {meta.get('steps')} of batch {t['batch_size']} in {hours:.2f} h "
         f"(recipe: {t['steps']} steps planned, lr {t['lr']}, cosine, axis warm-up {t['warmup_axis_steps']} steps), seed {t['seed']}",
+        *([f"- Started from `{meta['init']['checkpoint']}` ({meta['init']['steps']} steps, "
+           f"{meta['init']['train_time_s'] / 3600:.2f} h, its own recipe {meta['init']['train']}); "
+           f"total training time {meta['total_train_time_s'] / 3600:.2f} h"] if meta.get("init") else []),
         f"- Data: `python cli.py model data` (fixed seeds, per class / split / seed: {meta.get('data_sets')}); "
         "trained on train_seen only",
         f"- Network: N = {m['n_points']} points, widths {m['widths']}, M = {m['n_neighbors']}, supports {m['support_num']}, "
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
-        f"{m['pca_canonical']}, head {m['head_dim']}",
+        f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
+        f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
         "reduced CPU configuration (N = 256, half widths, 3 supports) so that it trains in the session's time on a",

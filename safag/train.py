@@ -41,8 +41,12 @@ def _lr(step: int, tcfg: TrainConfig) -> float:
 
 
 def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig = TrainConfig(),
-        device: str = "cpu", resume: bool = False, progress=None, time_limit_s: float | None = None) -> dict:
+        device: str = "cpu", resume: bool = False, progress=None, time_limit_s: float | None = None,
+        init=None) -> dict:
     """Train for ``tcfg.steps`` steps (continuing from OUT/last.pt when ``resume``).
+
+    ``init``: a SAFAG checkpoint whose weights start the run (fine-tuning); its architecture must be
+    ``cfg``'s (settings that only change training, such as ``fixed_noise``, may differ).
 
     ``progress(step, total, parts)`` is called after every step. Stops early (after saving) when
     ``time_limit_s`` has passed. Returns a summary dict."""
@@ -59,14 +63,20 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         tcfg = TrainConfig(**{**saved["train"], "steps": tcfg.steps})
     elif last.exists():
         raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
+    init_sd = _init_weights(init, cfg) if init is not None and not resume else None
     out.mkdir(parents=True, exist_ok=True)
+    if resume:
+        init = saved.get("init")  # the run's own start, kept in config.json
     write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
-                                            "data": str(data_path), "n_samples": int(len(data["cls"]))})
+                                            "data": str(data_path), "n_samples": int(len(data["cls"])),
+                                            "init": None if init is None else str(init)})
     torch.manual_seed(tcfg.seed)
     model = SAFAG(cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     step, elapsed0 = 0, 0.0
     rng = np.random.default_rng(tcfg.seed)
+    if init_sd is not None:
+        _load_init(model, init_sd, init)
     if resume:
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["train"]["optimizer"])
@@ -123,6 +133,40 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     elapsed = save_final()
     write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
+
+
+def _init_weights(path, cfg: SafagConfig) -> dict:
+    """The state dict of checkpoint ``path``, refused (naming the field) when its architecture differs."""
+    obj = read_checkpoint(path)
+    mine, theirs = config_dict(cfg), obj["config"]
+    for k, v in mine.items():
+        if k in INIT_MAY_DIFFER:
+            continue
+        w = theirs.get(k, v)
+        if (list(w) if isinstance(w, (list, tuple)) else w) != (list(v) if isinstance(v, (list, tuple)) else v):
+            raise ToolkitError(f"{path}: --init checkpoint has {k}={w!r}, the run's config has {v!r}; "
+                               "use the same model settings as the checkpoint")
+    return {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+
+
+def _load_init(model, state_dict: dict, path) -> None:
+    """Load ``state_dict``; modules the checkpoint predates (ADDED_MODULES) are silenced (their output
+    layer zeroed) so the run starts from the checkpoint's own predictions."""
+    missing, unexpected = model.load_state_dict(state_dict, strict=False)
+    bad = [k for k in missing if not k.startswith(tuple(m + "." for m in ADDED_MODULES))] + list(unexpected)
+    if bad:
+        raise ToolkitError(f"{path}: --init weights do not match the model ({', '.join(bad[:5])})")
+    for name in ADDED_MODULES:
+        if any(k.startswith(name + ".") for k in missing):
+            model.silence(name)
+
+
+# optional modules newer than some checkpoints
+ADDED_MODULES = ("camera_embed", "slot_logits")
+
+
+# SafagConfig fields an --init checkpoint may differ in: training-only settings, and modules it predates
+INIT_MAY_DIFFER = ("fixed_noise", "camera_prior", "slot_scores", "beta", "n_eq", "symmetry_aware", "chamfer_tau")
 
 
 def load_recipe(path=None, **train_overrides) -> tuple:

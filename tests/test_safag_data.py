@@ -27,6 +27,9 @@ def test_samples_lie_in_their_true_part_box(seen):
         # handles, buttons, knobs are seen from their outward side: z_part points to the camera
         if CLASS_NAMES[c] in ("round_fixed_handle", "slider_button", "hinge_knob", "line_fixed_handle"):
             assert T[:3, 2] @ (-T[:3, 3]) > 0, CLASS_NAMES[c]
+        # a drawer is seen from the front: its pull direction x points to the camera (not its z, up)
+        if CLASS_NAMES[c] == "slider_drawer":
+            assert T[:3, 0] @ (-T[:3, 3]) / np.linalg.norm(T[:3, 3]) > np.cos(np.radians(70)), "slider_drawer"
 
 
 def test_wrong_truth_fails_the_box_check(seen):

@@ -48,6 +48,26 @@ def test_short_training_loss_falls_and_resumes(tmp_path, tiny_data):
     assert res2["steps"] == 90
 
 
+def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_architecture(tmp_path, tiny_data):
+    """--init: the run starts from the checkpoint's weights (its first logged loss is the trained
+    model's, not a fresh one's) and records where it started; a checkpoint with other widths is
+    refused naming the field, before anything is written."""
+    tc = TrainConfig(steps=60, batch_size=6, lr=3e-3, log_every=1, ckpt_every=60, warmup_axis_steps=10)
+    train.run(tmp_path / "a", tiny_data, TINY, tc)
+    res = train.run(tmp_path / "b", tiny_data, TINY, TrainConfig(steps=5, batch_size=6, lr=1e-4, log_every=1),
+                    init=tmp_path / "a" / "safag.pt")
+    assert res["steps"] == 5
+    log_a = [json.loads(l) for l in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
+    log_b = [json.loads(l) for l in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
+    # the fine-tuning run begins near where the first one ended, far below a fresh start
+    assert np.mean([r["rot"] + r["trans"] for r in log_b]) < 0.7 * np.mean([r["rot"] + r["trans"] for r in log_a[:5]])
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["init"] == str(tmp_path / "a" / "safag.pt")
+    other = SafagConfig(**{**TINY.__dict__, "widths": (8, 8, 16, 16, 16)})
+    with pytest.raises(ToolkitError, match="widths"):
+        train.run(tmp_path / "c", tiny_data, other, tc, init=tmp_path / "a" / "safag.pt")
+    assert not (tmp_path / "c").exists()
+
+
 def test_predict_api(tmp_path):
     torch.manual_seed(0)
     from safag.checkpoint import save_checkpoint

@@ -93,10 +93,10 @@ def test_shapes_and_gradients(layer):
 
 
 def test_prediction_is_rotation_equivariant():
-    """With PCA canonicalisation, rotating the scene about the camera centre (points and camera
-    direction together) moves the predicted pose with it."""
+    """With PCA canonicalisation (and no camera prior), rotating the scene about the camera centre
+    (points and camera direction together) moves the predicted pose with it."""
     torch.manual_seed(0)
-    m = SAFAG(TINY).eval()
+    m = SAFAG(SafagConfig(**{**TINY.__dict__, "camera_prior": False})).eval()
     p = torch.tensor(_cloud(64, 1), dtype=torch.float32)
     R = torch.tensor(Rotation.random(random_state=7).as_matrix(), dtype=torch.float32)
     t = torch.zeros(3)
@@ -106,7 +106,56 @@ def test_prediction_is_rotation_equivariant():
     assert torch.allclose(b["R_cp"][0], R @ a["R_cp"][0], atol=2e-3)
     assert torch.allclose(b["t_cp"][0], R @ a["t_cp"][0] + t, atol=1e-4)
     # without canonicalisation it is not (the raw-point network has no such guarantee)
-    m2 = SAFAG(SafagConfig(**{**TINY.__dict__, "pca_canonical": False})).eval()
+    m2 = SAFAG(SafagConfig(**{**TINY.__dict__, "pca_canonical": False, "camera_prior": False})).eval()
     with torch.no_grad():
         a2, b2 = m2(p[None], torch.tensor([3])), m2((p @ R.T + t)[None], torch.tensor([3]))
     assert not torch.allclose(b2["R_cp"][0], R @ a2["R_cp"][0], atol=2e-3)
+
+
+def test_camera_prior_keeps_yaw_equivariance_only():
+    """The camera prior sees which way is up (camera -y): turning the scene about the camera's
+    vertical axis still moves the pose with it; rolling it about the view axis changes the answer
+    (a drawer seen upside down is a different pose, not the same one rotated)."""
+    torch.manual_seed(0)
+    m = SAFAG(TINY).eval()
+    p = torch.tensor(_cloud(64, 1), dtype=torch.float32)
+    yaw = torch.tensor(Rotation.from_rotvec([0, 0.7, 0]).as_matrix(), dtype=torch.float32)
+    roll = torch.tensor(Rotation.from_rotvec([0, 0, 0.7]).as_matrix(), dtype=torch.float32)
+    with torch.no_grad():
+        a = m(p[None], torch.tensor([4]))
+        b = m((p @ yaw.T)[None], torch.tensor([4]))
+        c = m((p @ roll.T)[None], torch.tensor([4]))
+    assert torch.allclose(b["R_cp"][0], yaw @ a["R_cp"][0], atol=2e-3)
+    assert not torch.allclose(c["R_cp"][0], roll @ a["R_cp"][0], atol=2e-3)
+    # the prior's input: camera up and view direction expressed in the canonical frame
+    d = SAFAG.camera_directions(a["R_ca"], a["centroid"])
+    assert torch.allclose(d[0, :3] @ a["R_ca"][0].T, torch.tensor([0.0, -1.0, 0.0]), atol=1e-5)
+
+
+def test_fixed_noise_keeps_candidate_identity_in_training():
+    """fixed_noise: two training-mode passes over the same input give the same candidates (slot k is
+    the same hypothesis every time, so its score can be learned); resampled noise does not."""
+    torch.manual_seed(0)
+    p = torch.tensor(_cloud(64, 2), dtype=torch.float32)[None].repeat(2, 1, 1)
+    for fixed in (True, False):
+        m = SAFAG(SafagConfig(**{**TINY.__dict__, "fixed_noise": fixed})).train()
+        a, b = m(p, torch.tensor([1, 1])), m(p, torch.tensor([1, 1]))
+        assert torch.allclose(a["q_raw"], b["q_raw"], atol=1e-5) == fixed
+
+
+def test_silenced_modules_leave_predictions_of_an_older_model_unchanged():
+    """Fine-tuning (--init) from a checkpoint without camera_prior / slot_scores: after silence()
+    those modules add exactly nothing."""
+    torch.manual_seed(0)
+    old = SAFAG(SafagConfig(**{**TINY.__dict__, "camera_prior": False, "slot_scores": False})).eval()
+    new = SAFAG(TINY).eval()
+    missing, unexpected = new.load_state_dict(old.state_dict(), strict=False)
+    assert not unexpected and {k.split(".")[0] for k in missing} == {"camera_embed", "slot_logits"}
+    p = torch.tensor(_cloud(64, 3), dtype=torch.float32)[None]
+    with torch.no_grad():
+        before = new(p, torch.tensor([3]))["R_cp"]
+        new.silence("camera_embed")
+        new.silence("slot_logits")
+        ref, got = old(p, torch.tensor([3])), new(p, torch.tensor([3]))
+    assert not torch.allclose(before, ref["R_cp"], atol=1e-4)  # unsilenced, the new modules do act
+    assert torch.allclose(got["R_cp"], ref["R_cp"], atol=1e-6) and torch.allclose(got["t_cp"], ref["t_cp"], atol=1e-6)
