@@ -212,7 +212,8 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
         for b in bars.values():
             b.close()
     typer.echo(f"tracked {s['tracked']}/{s['frames']} frames, fused {s['fused']}, {s['keyframes']} keyframes, "
-               f"{s['loop_edges']} loop edges, {s['relocalised']} re-localised, {s['degenerate']} degenerate")
+               f"{s['loop_edges']} loop edges, {s['relocalised']} re-localised, {s['degenerate']} degenerate, "
+               f"{s.get('refined', 0)} refined against the model")
     typer.echo(f"mesh: {s['mesh_vertices']} vertices -> {s['mesh']}\ntrajectory -> {s['trajectory']}")
 
 
