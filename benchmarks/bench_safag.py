@@ -147,11 +147,13 @@ def curve(paths, per_class: int) -> tuple:
             T, axis = evaluate.predict_dataset(model, d)
             r[split] = evaluate.score(T, d, axis)["mean"]
         data.append({"checkpoint": str(p), "step": step, "train_s": secs, **r})
-        rows.append(f"| {step} | {secs / 3600:.2f} | {r['seen']['rot_err_deg']:.2f} | {r['unseen']['rot_err_deg']:.2f} | "
+        rows.append(f"| `{p}` | {step} | {secs / 3600:.2f} | {r['seen']['rot_err_deg']:.2f} | {r['unseen']['rot_err_deg']:.2f} | "
                     f"{r['seen']['trans_err_cm']:.2f} | {r['unseen']['trans_err_cm']:.2f} |")
-    md = (f"Intermediate checkpoints of the bundled run, {per_class} test samples per class and split.\n\n"
-          "| step | train (h) | rot seen (deg) | rot unseen (deg) | trans seen (cm) | trans unseen (cm) |\n"
-          "|---|---|---|---|---|---|\n" + "\n".join(rows))
+    md = (f"Intermediate checkpoints of the bundled run, {per_class} test samples per class and split, on the current "
+          "test sets. Steps and hours count from the start of each checkpoint's own training run (a fine-tuning "
+          "run started with `--init` counts from 0; safag/MODEL_CARD.md gives the stages).\n\n"
+          "| checkpoint | step | train (h) | rot seen (deg) | rot unseen (deg) | trans seen (cm) | trans unseen (cm) |\n"
+          "|---|---|---|---|---|---|---|\n" + "\n".join(rows))
     return md, {"points": data}
 
 
