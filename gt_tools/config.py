@@ -17,6 +17,9 @@ class ObjectConfig:
     pixel_stride: int = 4            # back-project every n-th row/column
     max_depth_m: float = 2.0         # ignore readings farther than this
     accum_voxel_m: float = 0.004     # voxel of the accumulated scene cloud
+    picks_frame_weighted: bool = True  # picks + ICP fits each frame's points (a surface counts once per
+                                       # frame that saw it), not the voxel union, so a segment of frames
+                                       # the recon placed a few mm off the rest does not decide the pose
     # table plane and object cluster (paper: keep 0.01 to 0.35 m above the table)
     plane_voxel_m: float = 0.01
     plane_dist_m: float = 0.008

@@ -34,10 +34,10 @@ def voxel_down(pts: np.ndarray, voxel_m: float) -> np.ndarray:
     return np.asarray(pc.voxel_down_sample(voxel_m).points)
 
 
-def accumulate_depth(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConfig) -> np.ndarray:
-    """Back-project (H, W) depth frames with their camera poses into one (N, 3) world cloud.
-
-    ``depths_m`` and ``T_wc_list`` are equal-length iterables; a None pose skips its frame."""
+def frame_clouds(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConfig) -> list[np.ndarray]:
+    """Back-project (H, W) depth frames with their camera poses: one (N_k, 3) world cloud per frame
+    (each voxel-downsampled on its own). ``depths_m`` and ``T_wc_list`` are equal-length iterables;
+    a None pose skips its frame."""
     chunks = []
     for depth_m, T_wc in zip(depths_m, T_wc_list):
         if T_wc is None:
@@ -48,7 +48,25 @@ def accumulate_depth(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConf
             chunks.append(voxel_down(transform_points(T_wc, pts_c), cfg.accum_voxel_m))
     if not chunks:
         raise ToolkitError("no depth readings in any tracked frame: nothing to localise the object in")
-    return voxel_down(np.concatenate(chunks), cfg.accum_voxel_m)
+    return chunks
+
+
+def accumulate_depth(depths_m, T_wc_list, camera: PinholeCamera, cfg: ObjectConfig) -> np.ndarray:
+    """Back-project (H, W) depth frames with their camera poses into one (N, 3) world cloud, one
+    point per ``accum_voxel_m`` voxel however many frames saw it."""
+    return voxel_down(np.concatenate(frame_clouds(depths_m, T_wc_list, camera, cfg)), cfg.accum_voxel_m)
+
+
+def frame_weighted_points(frame_pts_w: np.ndarray, object_pts_w: np.ndarray, voxel_m: float) -> np.ndarray:
+    """The (N, 3) per-frame points (all frames' clouds stacked) behind the object's (M, 3) voxel
+    centroids: every point within a voxel diagonal of a centroid. Each frame's view of a surface then
+    counts once per frame, not once per voxel: where the trajectory disagrees with itself (a segment of
+    frames a few mm off the rest), a fit to these follows the majority of the frames, which the
+    per-frame labels are scored on, instead of whichever copy of a surface has more area."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(object_pts_w).query(frame_pts_w, distance_upper_bound=voxel_m * np.sqrt(3.0))
+    return frame_pts_w[np.isfinite(d)]
 
 
 def fit_table_plane(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,

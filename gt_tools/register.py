@@ -72,15 +72,17 @@ def fpfh_ransac(obs_pts: np.ndarray, ref: RefPoints, voxel_m: float, max_iterati
 
 
 def icp_point_to_plane(obs_pts: np.ndarray, ref: RefPoints, T_ref_obs: np.ndarray, voxels_m,
-                       max_dist_m, iterations) -> np.ndarray:
-    """Multi-stage point-to-plane ICP (coarse to fine), ``T_ref_obs`` in and out."""
+                       max_dist_m, iterations, downsample_obs: bool = True) -> np.ndarray:
+    """Multi-stage point-to-plane ICP (coarse to fine), ``T_ref_obs`` in and out.
+    ``downsample_obs=False`` keeps every observed point (the reference is still downsampled per
+    stage): points seen by several frames then weigh as many times as they were seen."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     T = np.asarray(T_ref_obs, np.float64).copy()
     full_src, full_dst = _pcd(obs_pts), _pcd(ref.pts, ref.normals)
     for voxel, dist, iters in zip(voxels_m, max_dist_m, iterations):
-        src = full_src.voxel_down_sample(voxel) if voxel > 0 else full_src
+        src = full_src.voxel_down_sample(voxel) if voxel > 0 and downsample_obs else full_src
         dst = full_dst.voxel_down_sample(voxel) if voxel > 0 else full_dst
         if len(src.points) < 6:
             continue
@@ -304,9 +306,11 @@ def check_pick_geometry(pts: np.ndarray, min_spread_m: float, what: str) -> None
 
 
 def register_from_picks(ref_pts_o: np.ndarray, scene_pts_w: np.ndarray, obs_pts_w: np.ndarray | None,
-                        ref: RefPoints, dist: SurfaceDistance, cfg) -> RegistrationResult:
+                        ref: RefPoints, dist: SurfaceDistance, cfg, frame_weighted: bool = False) -> RegistrationResult:
     """Kabsch (SVD, no scale, no reflection) on the picked pairs, then multi-stage point-to-plane ICP
-    of the observed object points (if given) onto the reference."""
+    of the observed object points (if given) onto the reference. ``frame_weighted``: ``obs_pts_w`` are
+    every frame's points (localize.frame_weighted_points), used without downsampling so that each
+    frame's view counts."""
     check_pick_geometry(ref_pts_o, cfg.pick_min_spread_m, "picks (reference side)")
     check_pick_geometry(scene_pts_w, cfg.pick_min_spread_m, "picks (scene side)")
     T_wo0 = kabsch(ref_pts_o, scene_pts_w)
@@ -319,7 +323,8 @@ def register_from_picks(ref_pts_o: np.ndarray, scene_pts_w: np.ndarray, obs_pts_
     if obs_pts_w is None or len(obs_pts_w) < 10:
         q = FitQuality(float("nan"), float("nan"), float("nan"), 0)
         return RegistrationResult(T_wo0, q, "picks_svd", bool(reasons), reasons, None, details)
-    T_ow = icp_point_to_plane(obs_pts_w, ref, inv_T(T_wo0), cfg.icp_voxels_m, cfg.icp_max_dist_m, cfg.icp_iterations)
+    T_ow = icp_point_to_plane(obs_pts_w, ref, inv_T(T_wo0), cfg.icp_voxels_m, cfg.icp_max_dist_m, cfg.icp_iterations,
+                              downsample_obs=not frame_weighted)
     q = fit_quality(dist, obs_pts_w, T_ow, cfg.inlier_dist_m)
     reasons = _suspicion(q, cfg) + reasons
     return RegistrationResult(inv_T(T_ow), q, "picks_svd+icp", bool(reasons), reasons, None, details)

@@ -39,16 +39,21 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
         raise ToolkitError(f"{s.recon_dir / 'trajectory.json'}: no tracked frame matches session.json's frames")
     cam = s.depth_camera
     depths = (s.read_depth_m(pos[i]) for i in (progress(tracked) if progress else tracked))
-    cloud = localize.accumulate_depth(depths, [traj[i] for i in tracked], cam, cfg)
+    chunks = localize.frame_clouds(depths, [traj[i] for i in tracked], cam, cfg)
     T_all = np.stack([traj[i] for i in tracked])
-    loc = localize.localise(cloud, -T_all[:, :3, 1].mean(0), T_all[:, :3, 3], cfg)
+    loc = localize.localise(localize.voxel_down(np.concatenate(chunks), cfg.accum_voxel_m),
+                            -T_all[:, :3, 1].mean(0), T_all[:, :3, 3], cfg)
+    obs_w = loc.object_pts_w  # the automatic search's ranking and checks are calibrated on the voxel union
+    if pairs is not None and cfg.picks_frame_weighted:
+        obs_w = localize.frame_weighted_points(np.concatenate(chunks), loc.object_pts_w, cfg.accum_voxel_m)
+    del chunks
     ref = register.sample_mesh(mesh, cfg.reference_points, cfg.seed)
     dist = register.SurfaceDistance(mesh)
     if pairs is not None:
         ref_o, scene_w = P.resolve_world(pairs, picks_path, cam, traj, lambda k: s.read_depth_m(pos[k]))
-        res = register.register_from_picks(ref_o, scene_w, loc.object_pts_w, ref, dist, cfg)
+        res = register.register_from_picks(ref_o, scene_w, obs_w, ref, dist, cfg, cfg.picks_frame_weighted)
     else:
-        res = register.register_automatic(loc.object_pts_w, loc.plane_w, ref, dist, cfg, T_all[:, :3, 3])
+        res = register.register_automatic(obs_w, loc.plane_w, ref, dist, cfg, T_all[:, :3, 3])
     out = {"reference_mesh": rel_or_abs(reference, s.root), "T_wo": res.T_wo, "method": res.method,
            "fitness": res.quality.fitness, "inlier_rmse_m": res.quality.inlier_rmse_m,
            "median_dist_m": res.quality.median_dist_m, "suspect": res.suspect, "reasons": res.reasons,

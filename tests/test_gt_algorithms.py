@@ -9,7 +9,8 @@ from core.pose_errors import pose_errors
 from core.se3 import inv_T, kabsch, make_T, rot_axis_angle, transform_points
 from gt_fixture import CAM, cabinet, gapartnet_bbox
 from gt_tools import labels as L
-from gt_tools import parts, register
+from gt_tools import localize, parts, register
+from gt_tools.config import ObjectConfig
 
 
 @pytest.fixture(scope="module")
@@ -147,3 +148,48 @@ def test_part_faces_exclude_body_faces_lying_on_the_part_box():
     in_box = faces_in_box(ref, make_T(t=[0.15, 0, 0]), (0.10, 0.30, 0.10), margin_m=0.003)
     assert np.array_equal(in_box, is_drawer)
     assert np.array_equal(faces_near_mesh(ref, drawer, dist_m=0.003), is_drawer)
+
+
+def _face_grid(axis, sign, half, rng, spacing=0.004):
+    """(N, 3) points ~spacing apart on one face of a box with half-extents ``half`` (its frame)."""
+    u, v = [i for i in range(3) if i != axis]
+    U, V = np.meshgrid(np.arange(-half[u], half[u], spacing) + rng.uniform(0, spacing),
+                       np.arange(-half[v], half[v], spacing) + rng.uniform(0, spacing))
+    p = np.zeros((U.size, 3))
+    p[:, u], p[:, v], p[:, axis] = U.ravel(), V.ravel(), sign * half[axis]
+    return p + rng.normal(scale=0.0003, size=p.shape)
+
+
+def test_picks_icp_follows_the_majority_of_frames():
+    """bench_gt laptop 7202: recon placed frames 77-106 ~9 mm off the rest along x, and those frames
+    saw more of the x-facing surfaces; on the voxel union the picks + ICP pose followed them (8.2 mm
+    off for the other 75 % of frames). Here: 5 frames see top, front and +x side in place, 1 frame
+    10 mm off along x sees both x sides and the back (more area that fixes x)."""
+    cfg = ObjectConfig()
+    size = np.array([0.30, 0.20, 0.10])
+    ref = register.sample_mesh(trimesh.creation.box(extents=size), cfg.reference_points, cfg.seed)
+    rng = np.random.default_rng(5)
+    axis = np.array([0.2, 0.3, 1.0]) / np.linalg.norm([0.2, 0.3, 1.0])
+    T_wo = make_T(rot_axis_angle(axis, 0.7), np.array([0.1, -0.05, 0.6]))
+    shift_o = np.array([0.010, 0.0, 0.0])
+    half = size / 2
+    frames = []
+    for k in range(6):
+        faces = [(2, 1), (1, -1), (0, 1)] + ([(0, -1), (1, 1)] if k == 5 else [])
+        p = np.concatenate([_face_grid(a, sgn, half, rng) for a, sgn in faces]) + (shift_o if k == 5 else 0.0)
+        frames.append(localize.voxel_down(transform_points(T_wo, p), cfg.accum_voxel_m))
+    stacked = np.concatenate(frames)
+    union = localize.voxel_down(stacked, cfg.accum_voxel_m)
+    weighted = localize.frame_weighted_points(stacked, union, cfg.accum_voxel_m)
+    assert len(weighted) == len(stacked)  # every frame point lies behind some voxel of the union
+    T0 = T_wo @ make_T(t=shift_o / 2)     # picks halfway between the two places: neither basin favoured
+    picks_o = np.array([[0.15, 0.1, 0.05], [-0.15, 0.1, 0.05], [0.15, -0.1, 0.05], [-0.15, -0.1, -0.05]])
+    picks_w = transform_points(T0, picks_o)
+    got = {}
+    for fw, obs in ((False, union), (True, weighted)):
+        res = register.register_from_picks(picks_o, picks_w, obs, ref, register.SurfaceDistance(
+            trimesh.creation.box(extents=size)), cfg, frame_weighted=fw)
+        got[fw] = (inv_T(T_wo) @ res.T_wo)[:3, 3]
+    # 2 mm: the two places are 10 mm apart, each fit settles within ~0.1 mm of one of them
+    assert np.linalg.norm(got[True]) < 0.002          # every frame's view counts: the majority's place
+    assert np.linalg.norm(got[False] - shift_o) < 0.002  # the union: the larger copy's place (the old bug)
