@@ -48,16 +48,26 @@ def read_checkpoint(path) -> dict:
     return obj
 
 
+def saved_config(config: dict) -> SafagConfig:
+    """A SafagConfig saved as JSON-like dict (a checkpoint's "config", a run's config.json "model");
+    switches it predates (NEWER_SWITCHES) are off."""
+    return SafagConfig(**{**{k: False for k in NEWER_SWITCHES},
+                          **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}})
+
+
+def float_state_dict(obj: dict) -> dict:
+    """A checkpoint dict's weights in fp32 (a released checkpoint may store fp16)."""
+    return {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+
+
 def load_checkpoint(path=None, device: str = "cpu"):
     """(model in eval mode on ``device``, checkpoint dict)."""
     from .net import SAFAG
 
     obj = read_checkpoint(path or DEFAULT_CHECKPOINT)
-    cfg = SafagConfig(**{**{k: False for k in NEWER_SWITCHES},
-                         **{k: tuple(v) if isinstance(v, list) else v for k, v in obj["config"].items()}})
-    model = SAFAG(cfg)
+    model = SAFAG(saved_config(obj["config"]))
     try:
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()})
+        model.load_state_dict(float_state_dict(obj))
     except RuntimeError as e:
         raise ToolkitError(f"{path}: weights do not match its config ({str(e)[:200]})") from None
     return model.to(device).eval(), obj

@@ -18,7 +18,7 @@ from core.config import config_dict
 from core.errors import ToolkitError
 from core.io import write_json_atomic, write_text_atomic
 
-from .checkpoint import read_checkpoint, save_checkpoint
+from .checkpoint import NEWER_SWITCHES, float_state_dict, read_checkpoint, save_checkpoint, saved_config
 from .config import SafagConfig, TrainConfig
 from .data import load_npz
 from .losses import total_loss
@@ -59,7 +59,7 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     if resume:
         ck = read_checkpoint(last)
         saved = json.loads((out / "config.json").read_text())
-        cfg = SafagConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["model"].items()})
+        cfg = saved_config(saved["model"])
         tcfg = TrainConfig(**{**saved["train"], "steps": tcfg.steps})
     elif last.exists():
         raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
@@ -138,15 +138,12 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
 def _init_weights(path, cfg: SafagConfig) -> dict:
     """The state dict of checkpoint ``path``, refused (naming the field) when its architecture differs."""
     obj = read_checkpoint(path)
-    mine, theirs = config_dict(cfg), obj["config"]
+    mine, theirs = config_dict(cfg), config_dict(saved_config(obj["config"]))
     for k, v in mine.items():
-        if k in INIT_MAY_DIFFER:
-            continue
-        w = theirs.get(k, v)
-        if (list(w) if isinstance(w, (list, tuple)) else w) != (list(v) if isinstance(v, (list, tuple)) else v):
-            raise ToolkitError(f"{path}: --init checkpoint has {k}={w!r}, the run's config has {v!r}; "
+        if k not in INIT_MAY_DIFFER and theirs[k] != v:
+            raise ToolkitError(f"{path}: --init checkpoint has {k}={theirs[k]!r}, the run's config has {v!r}; "
                                "use the same model settings as the checkpoint")
-    return {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+    return float_state_dict(obj)
 
 
 def _load_init(model, state_dict: dict, path) -> None:
@@ -166,7 +163,7 @@ ADDED_MODULES = ("camera_embed", "slot_logits")
 
 
 # SafagConfig fields an --init checkpoint may differ in: training-only settings, and modules it predates
-INIT_MAY_DIFFER = ("fixed_noise", "camera_prior", "slot_scores", "beta", "n_eq", "symmetry_aware", "chamfer_tau")
+INIT_MAY_DIFFER = NEWER_SWITCHES + ("beta", "n_eq", "symmetry_aware", "chamfer_tau")
 
 
 def load_recipe(path=None, **train_overrides) -> tuple:
