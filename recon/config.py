@@ -89,6 +89,31 @@ class ReconConfig:
     """... and its Hessian eigenvalue ratio exceeds this (a wrong loop edge bends the whole graph).
     The flat laptop's true loops have ratios 0.003 and were refused at 0.005 (ATE 7.7 mm, 5.8-6.2 mm
     with them); the edge's information matrix already gives its weak direction little weight."""
+    information_point_to_plane: bool = False
+    """Information matrix of every pose-graph edge (odometry, loop, skip) from its point-to-plane
+    residuals (``loop_closure.point_to_plane_information``) instead of Open3D's point-to-point
+    ``get_information_matrix_from_point_clouds``, which also trusts the directions a view leaves
+    free. Off by default (docs/recon.md): on the ground-truth benchmark's half-resolution
+    drawer_cabinet_7202, three keyframe edges 12-17 mm off along such directions and one loop, it
+    takes the refined ATE from 8.98 to 3.38 mm (its 10 scans: mean 2.85 -> 2.28 mm, worst 8.98 ->
+    4.54), and the benchmark's 5 scans' mean from 2.19 to 2.03 mm; but the drawer cabinet, the one
+    scan at the 3 mm target, measured 3.11-3.14 (2.74-3.04 without), and on the tests' fast
+    quarter-resolution orbit the loop-closed ATE rose above the chain's (6.9 vs 6.2 mm; refined
+    3.2 -> 4.5). Adding 0.1 x the point-to-point matrix lost most of the gain (drawer_cabinet_7202
+    6.74 mm). Same cost (one KD-tree query per edge)."""
+    skip_edges: tuple = (2,)
+    """Extra pose-graph edges keyframe k + d -> k for each d here (empty: none), registered by
+    ``loop_closure.register_skip`` and kept when they pass the loop edges' checks (loop_min_fitness,
+    max_inlier_rmse_m, loop_min_eig_ratio); uncertain edges like the loops. With the refinement's
+    back-face culling (refine_cull_backfaces), refined ATE on the benchmark's 5 scans drawer cabinet /
+    storage box / laptop / bucket / button panel 3.07 / 1.14 / 3.01 / 3.68 / 1.85 mm without them,
+    2.74-3.04 / 0.94 / 2.79-2.95 / 2.40-2.63 / 1.65 with (two benchmark runs 2.86-2.94 / 0.94-0.95 /
+    2.82-2.94 / 2.58-2.62 / 1.63-1.74); the benchmark's loop_closure 3.8 -> 6.6-8.4 ms a frame (loaded). k + 2 and k + 3, the loop edges'
+    two-stage ICP, or every pair within the loop limits: no better (docs/recon.md). Without the
+    culling they broke the laptop's refinement (11 mm)."""
+    skip_iterations: int = 10
+    """ICP iterations of a skip edge: one point-to-plane stage on the coarse (2 x track_voxel_m) clouds
+    at the fine distance icp_max_dist_m[-1], from the tracked relative pose."""
 
     # ---- frame-to-model refinement (beyond the paper) ------------------------------------
     refine: bool = True
@@ -111,6 +136,15 @@ class ReconConfig:
     refine_iterations: int = 10
     """ICP iterations of the refinement (it starts within millimetres: 10 and 20 gave the same ATE on
     the laptop and button-panel scans, 10 in about 70 % of the time)."""
+    refine_cull_backfaces: bool = True
+    """Per frame, only model points whose normal faces that frame's camera centre (n . (c - p) > 0, by
+    its loop-closed pose) are ICP targets (``refine.facing_camera``). The thin laptop lid's back face
+    (5-9 mm behind its front face, inside the 1 cm correspondence distance) was matched: with skip
+    edges the laptop's start- and end-of-orbit frames (0-4, 102-118) jumped 20-36 mm / 3 deg and its
+    refined ATE was 10.9-11.1 mm, 2.8-2.9 mm culled. Without skip edges: bucket 4.33 -> 3.68 mm, the
+    others within noise; on the ground-truth benchmark's half-resolution scans laptop_7101 8.72 ->
+    3.27 mm, laptop_7202 4.39 -> 2.13 mm (docs/recon.md). Its target is about half the model: no
+    slower."""
     refine_model_voxel_m: float = 0.006
     """The model surface is downsampled to this voxel before the refinement (0: not at all): the
     search tree over all of the model is built once per frame, and 6 mm measured as accurate as the

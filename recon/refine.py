@@ -65,6 +65,19 @@ def _voxel(pts: np.ndarray, voxel_m: float) -> np.ndarray:
     return np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel_m).points)
 
 
+def facing_camera(target: o3d.geometry.PointCloud, eye_w: np.ndarray) -> o3d.geometry.PointCloud:
+    """The points of ``target`` (world frame, with outward normals) whose normal faces the camera
+    centre ``eye_w`` (3,): n . (eye - p) > 0. A frame cannot see the others, but within the ICP
+    distance it would match them: the back face of a thin part (the synthetic laptop lids are 5-9 mm
+    thick) lies within the correspondence distance behind the front face the frame sees. The table
+    plane's normal faces the cameras, so the table stays."""
+    pts, nrm = np.asarray(target.points), np.asarray(target.normals)
+    keep = ((eye_w - pts) * nrm).sum(1) > 0
+    out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[keep]))
+    out.normals = o3d.utility.Vector3dVector(nrm[keep])
+    return out
+
+
 def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np.ndarray,
                  cfg: ReconConfig) -> tuple[np.ndarray, float, bool]:
     """One frame registered to the target (world frame, with normals: the model surface, and the
@@ -102,7 +115,8 @@ def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np
 def refine_poses(poses: list, clouds: list, surface: o3d.geometry.PointCloud,
                  cfg: ReconConfig) -> tuple[list, list]:
     """Frame-to-model refinement of every pose (4x4 T_wc or None) with its TrackingCloud (or None)
-    against ``surface``, the fused model's points with normals (world frame). The poses stay in the
+    against ``surface``, the fused model's points with normals (world frame); with
+    refine_cull_backfaces each frame sees only the target points facing its camera. The poses stay in the
     model's world (the caller moves the world back onto the first camera, mesh included).
     Returns (refined poses, per frame the translation correction in metres, None for a frame without
     pose or whose refinement was not accepted)."""
@@ -122,7 +136,8 @@ def refine_poses(poses: list, clouds: list, surface: o3d.geometry.PointCloud,
             out.append(T)
             moved.append(None)
             continue
-        T2, _, ok = refine_frame(cloud, target, T, cfg)
+        tgt = facing_camera(target, T[:3, 3]) if cfg.refine_cull_backfaces else target
+        T2, _, ok = refine_frame(cloud, tgt, T, cfg)
         out.append(T2)
         moved.append(float(np.linalg.norm(T2[:3, 3] - T[:3, 3])) if ok else None)
     return out, moved

@@ -16,7 +16,7 @@ from capture.importers import import_tsdf_fusion
 from capture.synth import SynthConfig
 from capture.synth import run as synth_run
 from core.camera import PinholeCamera
-from core.se3 import inv_T, is_rigid, make_T, transform_points
+from core.se3 import inv_T, is_rigid, make_T, rotation_angle_rad, transform_points
 from core.session import Session
 from recon import fuse_session, poses_after_loop_closure, refine_session, run, track_session
 from recon.config import ReconConfig
@@ -278,3 +278,61 @@ def test_fusion_raw_depth_matches_metres():
     d, j = cKDTree(va).query(vb)
     assert d.max() < 1e-6 and np.abs(ca[j] - cb).max() < 1e-5
     assert abs(np.median(va[:, 2]) - 0.55) < 0.05  # at the plane's depth in metres
+
+
+def test_skip_edges_agree_with_the_truth(synth):
+    """Skip edges (keyframe k + 2 -> k, recon.loop_closure.register_skip, coarse clouds, 10
+    iterations) started 8 mm / 0.5 deg off the tracked relative pose come back to the truth."""
+    from recon.loop_closure import register_skip
+
+    root, _ = synth
+    s = Session.load(root)
+    cfg = ReconConfig()
+    gt = s.gt_T_wc()
+    tracks, tracker, _, _ = track_session(s, cfg)
+    kfs = tracker.keyframes
+    kick = make_T(Rotation.from_euler("xyz", [0.3, -0.3, 0.25], degrees=True).as_matrix(), [0.006, -0.004, 0.003])
+
+    def err_mm(T_est, i, j):
+        D = inv_T(inv_T(gt[kfs[i].frame]) @ gt[kfs[j].frame]) @ T_est
+        return 1000 * np.linalg.norm(D[:3, 3])
+
+    start, skip = [], []
+    for i in range(len(kfs) - 2):
+        T_init = inv_T(kfs[i].T_wc) @ kfs[i + 2].T_wc @ kick
+        T, fit, rmse, eig = register_skip(kfs[i + 2], kfs[i], T_init, cfg)
+        if fit >= cfg.loop_min_fitness and rmse <= cfg.max_inlier_rmse_m and eig >= cfg.loop_min_eig_ratio:
+            start.append(err_mm(T_init, i, i + 2))
+            skip.append(err_mm(T, i, i + 2))
+    assert len(skip) >= 3  # measured 12 of the 12 pairs accepted
+    # quarter resolution, 8 mm clouds, two keyframes apart: measured median 11.0 -> 4.3 mm, each
+    # one closer than its start; 0.6 x fails when the edge ICP does little or slides off
+    assert np.median(skip) < 0.6 * np.median(start), (start, skip)
+    assert all(e < e0 for e, e0 in zip(skip, start)), (start, skip)
+
+
+def test_point_to_plane_information_leaves_a_flat_view_free():
+    """A view of the plane z = 0.5 constrains only z and the tilts about x and y: the edge's
+    point-to-plane information has exactly those three directions (Open3D's point-to-point matrix
+    also trusts the slide along the plane, which ICP cannot see), and a box corner fixes all six."""
+    from recon.loop_closure import point_to_plane_information
+
+    g = np.arange(-0.1, 0.1, 0.005)
+    u, v = [a.ravel() for a in np.meshgrid(g, g)]
+    plane = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.c_[u, v, np.full_like(u, 0.5)]))
+    plane.normals = o3d.utility.Vector3dVector(np.tile([0, 0, 1.0], (len(u), 1)))
+    info = point_to_plane_information(plane, plane, 0.015, np.eye(4))
+    lam, vec = np.linalg.eigh(info)
+    assert np.allclose(lam[:3], 0, atol=1e-9 * lam[-1]) and lam[3] > 1e-3 * lam[-1]
+    free = vec[:, :3]  # rotation about z, translation along x and y (Open3D order: rx ry rz tx ty tz)
+    assert np.allclose(np.linalg.norm(free[[2, 3, 4]], axis=1), 1, atol=1e-6)
+    reg_info = o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+        plane, plane, 0.015, np.eye(4))
+    assert np.linalg.eigvalsh(reg_info)[0] > 1.0  # point-to-point: nothing is free
+    pts = np.vstack([np.c_[u, v, np.full_like(u, 0.5)], np.c_[u, np.full_like(u, 0.1), 0.5 + v + 0.1],
+                     np.c_[np.full_like(u, 0.1), u, 0.5 + v + 0.1]])
+    nrm = np.vstack([np.tile(n, (len(u), 1)) for n in ([0, 0, 1.0], [0, -1.0, 0], [-1.0, 0, 0])])
+    box = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    box.normals = o3d.utility.Vector3dVector(nrm)
+    lam = np.linalg.eigvalsh(point_to_plane_information(box, box, 0.015, np.eye(4)))
+    assert lam[0] > 1e-3 * lam[-1]  # measured 0.0036 (rotations about the camera 0.5 m away); the plane: 0

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 from core.se3 import inv_T, make_T, rotation_angle_rad, transform_points
 from recon.config import ReconConfig
 from recon.preprocess import TrackingCloud
-from recon.refine import refine_frame, world_table_plane
+from recon.refine import facing_camera, refine_frame, world_table_plane
 
 
 def _box_and_table(rng):
@@ -72,3 +72,37 @@ def test_world_table_plane_median_and_orientation():
     assert np.allclose(got, plane_w, atol=1e-9)
     assert world_table_plane([None, None], poses[:2]) is None
 
+
+
+def test_back_faces_culled_for_a_thin_shell():
+    """A thin-walled box (walls 4 mm thick, like a laptop lid: each visible face has a back face
+    4 mm behind it with the opposite normal, which the camera cannot see). A frame starting 3 mm and
+    0.3 deg off towards the back faces: against the whole model ICP settles on the back faces (the
+    laptop's failure in docs/recon.md); against the points facing the camera it recovers the truth."""
+    rng = np.random.default_rng(1)
+    obj, obj_n, table = _box_and_table(rng)
+    back = obj - 0.004 * obj_n  # 4 mm inside, facing away from the camera
+    eye = np.array([-0.35, -0.4, 0.45])
+    z = np.array([0.1, 0.05, 0.04]) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    T_true = make_T(np.c_[x, np.cross(z, x), z], eye)
+    cfg = ReconConfig(refine_table=False)  # the object's faces alone (the table would pin the height)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([obj, back])))
+    target.normals = o3d.utility.Vector3dVector(np.vstack([obj_n, -obj_n]))
+    src_c = transform_points(inv_T(T_true), obj[::3]) + rng.normal(0, 0.0005, (len(obj[::3]), 3))
+    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_c))
+    cloud = TrackingCloud(fine, fine, None, 0.0, cfg.normal_radius_m, cfg.track_voxel_m)
+    inward = -(obj_n.mean(0) / np.linalg.norm(obj_n.mean(0)))  # into the box, towards the back faces
+    T_init = make_T(Rotation.from_euler("xyz", [0.2, -0.1, 0.2], degrees=True).as_matrix(), 0.003 * inward) @ T_true
+
+    def err_mm(T):
+        return 1000 * np.linalg.norm((inv_T(T_true) @ T)[:3, 3])
+
+    culled = facing_camera(target, T_init[:3, 3])
+    assert len(culled.points) == len(obj)  # exactly the outer faces face this camera
+    T, _, ok = refine_frame(cloud, culled, T_init, cfg)
+    assert ok and err_mm(T) < 0.5  # as in the test above: sub-millimetre from a 3 mm start
+    T_all, _, _ = refine_frame(cloud, target, T_init, cfg)
+    assert err_mm(T_all) > 2.0  # the back faces pull it the other way: the culling is what fixes it
