@@ -5,9 +5,10 @@ short equal-budget training runs.
     .venv/bin/python benchmarks/bench_safag.py                  # tables + throughput (~2-4 min)
     .venv/bin/python benchmarks/bench_safag.py --ablations 150  # + ablations, 150 steps each
     .venv/bin/python benchmarks/bench_safag.py --quick          # 10 samples per class, 1 s timing
+    .venv/bin/python benchmarks/bench_safag.py --skip-tables --diagnose A.pt B.pt   # losing classes (~1 min)
 
 Needs the test sets (`python cli.py model data`). Results: benchmarks/results/safag.md/.json
-(ablations: safag_ablations.md/.json).
+(ablations: safag_ablations.md/.json; diagnosis of the classes that lose to the baseline: safag_diagnose.md/.json).
 """
 from __future__ import annotations
 
@@ -157,6 +158,234 @@ def curve(paths, per_class: int) -> tuple:
     return md, {"points": data}
 
 
+_MIRROR_SYMS = {"I": (1, 1, 1), "Rx(pi)": (1, -1, -1), "Ry(pi)": (-1, 1, -1), "Rz(pi)": (-1, -1, 1)}
+
+
+def _door_modes(R_pred, R_gt) -> dict:
+    """hinge_door error modes: the fraction of samples within 30 deg of truth @ S for S in I, Rx, Ry,
+    Rz (Rz(pi) and Rx(pi) put the hinge on the wrong side; Ry(pi) is the class's own symmetry), of
+    an x/y swap (truth @ Rz(+-90), either Ry), and the rest."""
+    import numpy as np
+
+    from core.se3 import geodesic_angle_deg
+
+    rz90 = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    out = {k: 0 for k in (*_MIRROR_SYMS, "x/y swap", "other")}
+    for Rp, Rg in zip(R_pred, R_gt):
+        d = {k: geodesic_angle_deg(Rp, Rg @ np.diag(v).astype(float)) for k, v in _MIRROR_SYMS.items()}
+        k = min(d, key=d.get)
+        if d[k] < 30:
+            out[k] += 1
+        elif min(geodesic_angle_deg(Rp, Rg @ np.diag(v).astype(float) @ r) for v in ((1, 1, 1), (-1, 1, -1)) for r in (rz90, rz90.T)) < 30:
+            out["x/y swap"] += 1
+        else:
+            out["other"] += 1
+    return {k: v / len(R_pred) for k, v in out.items()}
+
+
+def _hinge_features(points):
+    """Per door sample: a 10 x 3 point-density histogram in the frame the points and the camera give
+    (z = least-variance axis towards the camera, x = the in-plane principal axis nearest camera-up,
+    signed up, y = z x x; bins over the points' own extent) + the view direction in it. No truth used."""
+    import numpy as np
+
+    X, frames = [], []
+    up = np.array([0.0, -1.0, 0.0])
+    for p in points:
+        p = p.astype(float)
+        c = p.mean(0)
+        _, _, Vt = np.linalg.svd(p - c, full_matrices=False)
+        to_cam = -c / np.linalg.norm(c)
+        z = Vt[2] * np.sign(Vt[2] @ to_cam)
+        x = Vt[0] if abs(Vt[0] @ up) > abs(Vt[1] @ up) else Vt[1]
+        x = x * np.sign(x @ up)
+        F = np.stack([x, np.cross(z, x), z], 1)
+        q = (p - c) @ F
+        qn = 2 * (q - q.min(0)) / (q.max(0) - q.min(0) + 1e-9) - 1
+        h, _, _ = np.histogram2d(np.clip(qn[:, 1], -1, 1 - 1e-9), np.clip(qn[:, 0], -1, 1 - 1e-9), bins=(10, 3),
+                                 range=((-1, 1), (-1, 1)))
+        X.append(np.concatenate([h.ravel() / len(q), to_cam @ F]))
+        frames.append(F)
+    return np.array(X), np.array(frames)
+
+
+def _logreg(Xtr, ytr, Xte, C: float = 1.0):
+    """L2 logistic regression (LBFGS, standardised features) -> predicted labels of Xte."""
+    import numpy as np
+    import torch
+
+    mu, sd = Xtr.mean(0), Xtr.std(0) + 1e-9
+    A = torch.tensor((Xtr - mu) / sd)
+    y = torch.tensor(ytr, dtype=torch.float64)
+    w = torch.zeros(A.shape[1] + 1, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w], max_iter=500)
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(A @ w[:-1] + w[-1], y) + (w[:-1] ** 2).sum() / (2 * C * len(y))
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    w = w.detach().numpy()
+    return ((Xte - mu) / sd) @ w[:-1] + w[-1] > 0
+
+
+def diagnose(paths) -> tuple:
+    """Why SAFAG loses to the OBB baseline on hinge_door, slider_lid and slider_button (unseen):
+    error modes, whether the data show the hinge side at all (a linear probe on point density),
+    what the mirror loss charges for the wrong hinge side, and where the axis error of the round
+    classes comes from (candidates vs aggregation vs the canonical frame)."""
+    import numpy as np
+    import torch
+
+    from core.gapart import CLASS_NAMES
+    from core.pose_errors import rotation_error_deg
+    from safag import evaluate
+    from safag.baseline import obb_pose
+    from safag.checkpoint import load_checkpoint
+    from safag.data import DATA_DIR, default_test_path, load_npz
+    from safag.geometry import rot_angle_deg
+    from safag.losses import mirror_axes, mirror_chamfer, pair_scores_from_chamfer
+
+    door, out, md = CLASS_NAMES.index("hinge_door"), {"probe": {}, "checkpoints": {}}, []
+    sets = {s: load_npz(default_test_path(s)) for s in ("seen", "unseen")}
+    train = load_npz(DATA_DIR / "train_seen.npz")
+
+    def cls_subset(d, k):
+        i = np.nonzero(d["cls"] == k)[0]
+        return {kk: (v[i] if hasattr(v, "shape") else [v[j] for j in i]) for kk, v in d.items()}
+
+    # 1. is the hinge side in the data? label: is the true free edge (+y) on the +y side of the frame
+    # the points and camera give; a 50/50 coin by construction (hinge_plus_y) when nothing shows it
+    def probe_xy(d):
+        d = cls_subset(d, door)
+        X, F = _hinge_features(d["points"])
+        y = np.array([float(R[:, 1] @ f[:, 1] > 0) for R, f in zip(d["T_cp"][:, :3, :3], F)])
+        return X, y
+    Xtr, ytr = probe_xy(train)
+    rows = []
+    for split, d in sets.items():
+        Xte, yte = probe_xy(d)
+        acc = float(np.mean(_logreg(Xtr, ytr, Xte) == (yte == 1)))
+        acc_view = float(np.mean(_logreg(Xtr[:, -3:], ytr, Xte[:, -3:]) == (yte == 1)))
+        out["probe"][split] = {"density_acc": acc, "view_only_acc": acc_view, "n": int(len(yte)), "train_n": int(len(ytr))}
+        rows.append(f"| {split} | {len(yte)} | {100 * acc:.0f}% | {100 * acc_view:.0f}% |")
+    md.append("**Is the door's hinge side in the data?** A linear probe (logistic regression, trained on the "
+              f"{len(ytr)} train_seen doors) on a 10 x 3 point-density histogram in the frame the points and the "
+              "camera's up give (no truth), predicting which side the hinge is on (a coin flip by construction "
+              "unless something shows it: the handle's shadow and dropped depth-edge pixels near the free edge). "
+              "Control: the view direction alone.\n\n| split | doors | density probe | view direction only |\n|---|---|---|---|\n"
+              + "\n".join(rows))
+    # every checkpoint against the baseline, per class, on the full test sets
+    base = {split: evaluate.score(evaluate.baseline_dataset(d), d) for split, d in sets.items()}
+    scores = {}
+    for p in paths:
+        model, _ = load_checkpoint(p)
+        scores[str(p)] = {split: evaluate.score(evaluate.predict_dataset(model, d)[0], d) for split, d in sets.items()}
+    head = "| class | split | OBB | " + " | ".join(f"`{p}`" for p in paths) + " |\n|---|---|---|" + "---|" * len(paths)
+    trows = []
+    for split in sets:
+        for c in list(base[split]["per_class"]) + ["mean"]:
+            b = base[split]["mean"] if c == "mean" else base[split]["per_class"][c]
+            cells = []
+            for p in paths:
+                r = scores[str(p)][split]["mean"] if c == "mean" else scores[str(p)][split]["per_class"][c]
+                mark = "" if c == "mean" or r["rot_err_deg"] < b["rot_err_deg"] else " (loses)"
+                cells.append(f"{r['rot_err_deg']:.2f}{mark}")
+            trows.append(f"| {'**mean**' if c == 'mean' else c} | {split} | {b['rot_err_deg']:.2f} | " + " | ".join(cells) + " |")
+    out["per_class_rot_err_deg"] = {p: {split: {c: r["rot_err_deg"] for c, r in sc[split]["per_class"].items()} | {"mean": sc[split]["mean"]["rot_err_deg"]}
+                                        for split in sets} for p, sc in scores.items()}
+    out["obb_rot_err_deg"] = {split: {c: r["rot_err_deg"] for c, r in base[split]["per_class"].items()} | {"mean": base[split]["mean"]["rot_err_deg"]}
+                              for split in sets}
+    md.append("**Rotation error (deg, CONVENTIONS.md protocol) per class, each checkpoint vs the OBB baseline** "
+              "(full test sets, 40 per class)\n\n" + head + "\n" + "\n".join(trows))
+    for p in paths:
+        model, _ = load_checkpoint(p)
+        rec, lines = {}, []
+        for split, d in sets.items():
+            dd = cls_subset(d, door)
+            T, _ = evaluate.predict_dataset(model, dd)
+            Tb = np.stack([obb_pose(x, "hinge_door") for x in dd["points"]])
+            for who, TT in (("SAFAG", T), ("OBB", Tb)):
+                e = np.mean([rotation_error_deg(a[:3, :3], b[:3, :3], "hinge_door") for a, b in zip(TT, dd["T_cp"])])
+                m = _door_modes(TT[:, :3, :3], dd["T_cp"][:, :3, :3])
+                rec[f"hinge_door_{split}_{who}"] = {"rot_err_deg": float(e), "modes": m}
+                lines.append(f"| hinge_door | {split} | {who} | {e:.1f} | " + " | ".join(f"{100 * v:.0f}%" for v in m.values()) + " |")
+        # what the annotation-free mirror loss charges at each equivalent (train doors, the model's planes)
+        dd = cls_subset(train, door)
+        sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=False)
+        pts = torch.tensor(dd["points"][:64][:, sel])
+        R = torch.tensor(dd["T_cp"][:64, :3, :3], dtype=torch.float32)
+        t = torch.tensor(dd["T_cp"][:64, :3, 3], dtype=torch.float32)
+        with torch.no_grad():
+            o = model(pts, torch.full((len(pts),), door))
+            pp = (pts - t[:, None]) @ R / o["scale"][:, None, None]
+            pairs = pair_scores_from_chamfer(mirror_chamfer(pp, mirror_axes(o["n1"], o["n2"])), model.cfg.chamfer_tau)
+            axes = mirror_axes(o["n1"], o["n2"]).abs().argmax(1)  # part axis nearest each normal
+        # how the candidates and their scores split between the two hinge sides (seen test doors)
+        dd = cls_subset(sets["seen"], door)
+        with torch.no_grad():
+            o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))
+        Rg = torch.tensor(dd["T_cp"][:, :3, :3], dtype=torch.float32)
+        near_t = rot_angle_deg(o["R_cand"], Rg[:, None]) < 30
+        near_f = rot_angle_deg(o["R_cand"], (Rg @ torch.diag(torch.tensor([-1.0, -1.0, 1.0])))[:, None]) < 30
+        split_c = {"cands_true_side": float(near_t.sum(1).float().mean()), "cands_flipped": float(near_f.sum(1).float().mean()),
+                   "score_mass_true_side": float((o["weights"] * near_t).sum(1).mean()),
+                   "score_mass_flipped": float((o["weights"] * near_f).sum(1).mean())}
+        rec["door_candidates"] = split_c
+        cost = {}
+        for k in range(3):
+            ax = int(torch.mode(axes[:, k]).values)
+            cost["xyz"[ax]] = float((-torch.log(pairs[:, k].clamp(min=1e-6)) / model.cfg.beta).mean())
+        rec["door_mirror_cost"] = cost
+        # round classes: axis error of the final pose, the top-scored and the best candidate, the PCA normal
+        arows = []
+        for split, d in sets.items():
+            for cname in ("slider_lid", "slider_button"):
+                dd = cls_subset(d, CLASS_NAMES.index(cname))
+                sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=dd["points"].shape[1] < model.cfg.n_points)
+                with torch.no_grad():
+                    o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))
+                zg = torch.tensor(dd["T_cp"][:, :3, 2], dtype=torch.float32)
+                ang = lambda z: torch.rad2deg(torch.arccos((z * zg).sum(-1).clamp(-1, 1)))
+                ec = ang(o["R_cand"][..., 2].transpose(0, 1)).T
+                r = {"final": float(ang(o["R_cp"][:, :, 2]).mean()),
+                     "top_scored": float(ec[torch.arange(len(ec)), o["scores"].argmax(1)].mean()),
+                     "best_candidate": float(ec.min(1).values.mean()), "pca_normal": float(ang(o["R_ca"][:, :, 2]).mean()),
+                     "obb": float(np.mean([rotation_error_deg(obb_pose(x, cname)[:3, :3], T[:3, :3], cname)
+                                           for x, T in zip(dd["points"], dd["T_cp"])]))}
+                rec[f"{cname}_{split}_axis"] = r
+                arows.append(f"| {cname} | {split} | " + " | ".join(f"{v:.2f}" for v in r.values()) + " |")
+                if cname == "slider_button" and split == "unseen":
+                    T, _ = evaluate.predict_dataset(model, dd)
+                    e = np.array([rotation_error_deg(a[:3, :3], b[:3, :3], cname) for a, b in zip(T, dd["T_cp"])])
+                    eb = np.array([rotation_error_deg(obb_pose(x, cname)[:3, :3], b[:3, :3], cname) for x, b in zip(dd["points"], dd["T_cp"])])
+                    fam, host = np.array(dd["family"]), np.array(dd["host"])
+                    groups = {f"{f} on {h}": ((fam == f) & (host == h)) for f, h in sorted(set(zip(fam, host)))}
+                    rec["slider_button_unseen_groups"] = {g: {"n": int(m.sum()), "safag": float(e[m].mean()), "obb": float(eb[m].mean())}
+                                                          for g, m in groups.items()}
+        out["checkpoints"][str(p)] = rec
+        grp = rec["slider_button_unseen_groups"]
+        md.append(f"### `{p}`\n\n"
+                  "**hinge_door error modes** (share of samples within 30 deg of truth @ S; Rz(pi) = wrong hinge side)\n\n"
+                  "| class | split | who | rot (deg) | " + " | ".join(_MIRROR_SYMS) + " | x/y swap | other |\n"
+                  "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(lines)
+                  + "\n\nWhat the annotation-free mirror loss charges at each door equivalent (train doors, the model's own "
+                  "planes; -1/beta log pair score, 0 = free, 1 = a 180 deg error in the plain loss): "
+                  + ", ".join(f"rotation by pi about {k}: {v:.2f}" for k, v in sorted(cost.items()))
+                  + f". Of the {model.cfg.n_candidates} candidates (seen test doors), within 30 deg of the truth: "
+                  f"{split_c['cands_true_side']:.1f} holding score mass {split_c['score_mass_true_side']:.2f}; of the hinge-flipped "
+                  f"truth: {split_c['cands_flipped']:.1f} holding {split_c['score_mass_flipped']:.2f}"
+                  + "\n\n**Axis classes: z-axis error (deg)** of the final pose, the top-scored candidate, the best of the K "
+                  "candidates, the PCA frame's normal (the canonical frame the heads start from) and the OBB baseline\n\n"
+                  "| class | split | final | top-scored | best candidate | PCA normal | OBB |\n|---|---|---|---|---|---|---|\n"
+                  + "\n".join(arows)
+                  + "\n\nslider_button unseen by family and host (rot deg, SAFAG / OBB): "
+                  + "; ".join(f"{g} (n {v['n']}): {v['safag']:.1f} / {v['obb']:.1f}" for g, v in grp.items()))
+    return "\n\n".join(md), out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="10 samples per class, 1 s timing")
@@ -167,6 +396,7 @@ def main():
     ap.add_argument("--merge", action="store_true", help="keep earlier ablation rows of the same budget")
     ap.add_argument("--curve", nargs="*", default=[], help="training checkpoints to score (error vs steps)")
     ap.add_argument("--skip-tables", action="store_true")
+    ap.add_argument("--diagnose", nargs="*", default=[], help="checkpoints to diagnose on the classes losing to the baseline")
     args = ap.parse_args()
     import torch
 
@@ -179,6 +409,11 @@ def main():
     if args.curve:
         md, data = curve(args.curve, 10)
         print(write_result("safag_curve", "SAFAG bundled run: error vs training steps", md, data))
+    if args.diagnose:
+        t1 = time.perf_counter()
+        md, data = diagnose(args.diagnose)
+        md += f"\n\nDiagnosis runtime {time.perf_counter() - t1:.0f} s."
+        print(write_result("safag_diagnose", "SAFAG: why it loses to the OBB baseline on some classes", md, data))
     if args.ablations:
         t1 = time.perf_counter()
         variants = [int(v) for v in args.variants.split(",")] if args.variants else None

@@ -18,7 +18,7 @@ from .config import SafagConfig
 
 FORMAT = "safag-checkpoint"
 # SafagConfig switches newer than the first checkpoints: a saved config without one predates it (off)
-NEWER_SWITCHES = ("fixed_noise", "camera_prior", "slot_scores")
+NEWER_SWITCHES = ("fixed_noise", "camera_prior", "slot_scores", "mean_pool")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "safag_default.pt"
 
 

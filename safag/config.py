@@ -26,6 +26,7 @@ class SafagConfig:
     fixed_noise: bool = True                 # training uses the fixed noise buffer too (docs/model.md)
     camera_prior: bool = True                # the camera's up and view directions are an input (docs/model.md)
     slot_scores: bool = True                 # each candidate slot's score also gets a logit from the feature
+    mean_pool: bool = True                   # the point feature also gets the mean over points (docs/model.md)
 
 
 @dataclass(frozen=True)
@@ -44,5 +45,7 @@ class TrainConfig:
     w_chamfer: float = 0.1                   # mirror-plane Chamfer term
     ckpt_every: int = 100
     log_every: int = 10
+    new_module_lr_scale: float = 1.0         # --init: modules the checkpoint predates learn at this x lr
+    class_weights: tuple = ()                # per class index (GAPart id - 1): relative sampling weight; () = uniform
     seed: int = 0
     threads: int = 1                         # 1: on a shared 2-core machine 2 threads ran 7-10x slower

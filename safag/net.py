@@ -109,7 +109,8 @@ class HSConv(nn.Module):
 
 
 class Backbone(nn.Module):
-    """(128, 128, pool, 256, 256, pool, 512) as 3D-GCN / HS-Pose; returns the global feature."""
+    """(128, 128, pool, 256, 256, pool, 512) as 3D-GCN / HS-Pose; returns the global feature (the max
+    over points of every layer) and, with ``mean_pool``, the mean over points of every layer (else None)."""
 
     def __init__(self, cfg: SafagConfig):
         super().__init__()
@@ -146,7 +147,9 @@ class Backbone(nn.Module):
         p2, g2 = self._pool(p1, f3, nb1)
         nb2 = knn(p2, M)
         f4 = self._layer(4, p2, g2, nb2)
-        return torch.cat([f.max(dim=1).values for f in (f0, f1, f2, f3, f4)], dim=-1)
+        fs = (f0, f1, f2, f3, f4)
+        g = torch.cat([f.max(dim=1).values for f in fs], dim=-1)
+        return g, (torch.cat([f.mean(dim=1) for f in fs], dim=-1) if self.cfg.mean_pool else None)
 
 
 def _mlp(*dims):
@@ -197,6 +200,9 @@ class SAFAG(nn.Module):
         # slot scores: with fixed noise, candidate k is the same hypothesis "slot" in every sample, so
         # which slot is right is a K-way classification of the feature (multiple-choice learning)
         self.slot_logits = _mlp(H, 256, cfg.n_candidates) if cfg.slot_scores else None
+        # mean pool: a max over points sees which features occur, not how often; a door's hinge side
+        # shows only as a density difference (the handle's shadow near the free edge, docs/model.md)
+        self.mean_embed = nn.Linear(self.backbone.out_dim, H) if cfg.mean_pool else None
         self.axis_logits = _mlp(H, 64, 3)
         self.mirror_normals = _mlp(H, 64, 6)
         g = torch.Generator().manual_seed(1234)
@@ -215,7 +221,7 @@ class SAFAG(nn.Module):
         return x @ R_ca, R_ca, centroid, scale
 
     def silence(self, name: str) -> None:
-        """Zero the output layer of the optional module ``name`` ("camera_embed", "slot_logits"), so
+        """Zero the output layer of the optional module ``name`` ("camera_embed", "slot_logits", "mean_embed"), so
         it adds nothing: a checkpoint trained without it then predicts exactly as before (fine-tuning)."""
         m = getattr(self, name)
         last = m[-1] if isinstance(m, nn.Sequential) else m
@@ -242,8 +248,10 @@ class SAFAG(nn.Module):
         cfg = self.cfg
         x, R_ca, centroid, scale = self.canonicalise(pts_c)
         B, K = x.shape[0], cfg.n_candidates
-        g = self.backbone(x)
+        g, g_mean = self.backbone(x)
         h = self.embed(torch.cat([g, F.one_hot(cls_idx, N_CLASSES).to(g.dtype)], -1))
+        if self.mean_embed is not None:
+            h = h + self.mean_embed(g_mean)
         if self.camera_embed is not None:
             h = h + self.camera_embed(self.camera_directions(R_ca, centroid))
         h = F.relu(h)

@@ -32,10 +32,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     if cfg_run.get("init"):  # a fine-tuning run: keep the first stage's record, count its time too
         from .checkpoint import read_checkpoint
 
-        first = read_checkpoint(cfg_run["init"]).get("meta", {})
-        meta["init"] = {"checkpoint": cfg_run["init"], "steps": first.get("steps"), "train_time_s": first.get("train_time_s", 0),
-                        "train": first.get("train"), "command": first.get("command")}
-        meta["total_train_time_s"] = round(meta.get("train_time_s", 0) + (first.get("train_time_s") or 0), 1)
+        meta = chain_stages(meta, cfg_run["init"], read_checkpoint(cfg_run["init"]).get("meta", {}))
     save_checkpoint(DEFAULT_CHECKPOINT, model, meta=meta)
     if DEFAULT_CHECKPOINT.stat().st_size > 20e6:
         raise ToolkitError(f"{DEFAULT_CHECKPOINT}: {DEFAULT_CHECKPOINT.stat().st_size / 1e6:.1f} MB, over the 20 MB limit")
@@ -57,6 +54,28 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     return card
 
 
+def chain_stages(meta: dict, init_path, first: dict) -> dict:
+    """``meta`` of a run fine-tuned from checkpoint ``init_path`` (whose meta is ``first``) with the
+    earlier stages kept (``first`` may itself be fine-tuned: its own chain stays) and the total
+    training time of all stages."""
+    init = {"checkpoint": str(init_path), "steps": first.get("steps"), "train_time_s": first.get("train_time_s", 0),
+            "train": first.get("train"), "command": first.get("command"), "init": first.get("init")}
+    before = first.get("total_train_time_s") or first.get("train_time_s") or 0
+    return {**meta, "init": init, "total_train_time_s": round(meta.get("train_time_s", 0) + before, 1)}
+
+
+def _stage_lines(meta: dict) -> list:
+    """The earlier stages of a fine-tuned checkpoint (newest first) and the total training time."""
+    lines, st = [], meta.get("init")
+    while st:
+        lines.append(f"- {'Started' if not lines else 'which started'} from `{st['checkpoint']}` ({st['steps']} steps, "
+                     f"{(st.get('train_time_s') or 0) / 3600:.2f} h, its own recipe {st['train']})")
+        st = st.get("init")
+    if lines:
+        lines.append(f"- Total training time of all stages: {meta['total_train_time_s'] / 3600:.2f} h")
+    return lines
+
+
 def render(card: dict) -> str:
     from .evaluate import format_table
 
@@ -70,16 +89,17 @@ def render(card: dict) -> str:
         f"- Command: `{meta.get('command')}`",
         f"- Machine: {meta.get('machine')} (no GPU in this session), 1 torch thread, shared with other jobs",
         f"- Steps: {meta.get('steps')} of batch {t['batch_size']} in {hours:.2f} h "
-        f"(recipe: {t['steps']} steps planned, lr {t['lr']}, cosine, axis warm-up {t['warmup_axis_steps']} steps), seed {t['seed']}",
-        *([f"- Started from `{meta['init']['checkpoint']}` ({meta['init']['steps']} steps, "
-           f"{meta['init']['train_time_s'] / 3600:.2f} h, its own recipe {meta['init']['train']}); "
-           f"total training time {meta['total_train_time_s'] / 3600:.2f} h"] if meta.get("init") else []),
+        f"(recipe: {t['steps']} steps planned, lr {t['lr']}, cosine, axis warm-up {t['warmup_axis_steps']} steps"
+        + (f", class weights {t['class_weights']}" if t.get("class_weights") else "")
+        + (f", new modules at {t['new_module_lr_scale']} x lr" if t.get("new_module_lr_scale", 1.0) != 1.0 else "")
+        + f"), seed {t['seed']}",
+        *_stage_lines(meta),
         f"- Data: `python cli.py model data` (fixed seeds, per class / split / seed: {meta.get('data_sets')}); "
         "trained on train_seen only",
         f"- Network: N = {m['n_points']} points, widths {m['widths']}, M = {m['n_neighbors']}, supports {m['support_num']}, "
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
-        f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}",
+        f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
         "reduced CPU configuration (N = 256, half widths, 3 supports) so that it trains in the session's time on a",

@@ -67,12 +67,22 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     out.mkdir(parents=True, exist_ok=True)
     if resume:
         init = saved.get("init")  # the run's own start, kept in config.json
+    # modules the --init checkpoint predates start silenced (zero output) and may learn at a lower rate
+    silenced = saved.get("silenced", []) if resume else [] if init_sd is None else \
+        [n for n, sw in MODULE_SWITCH.items() if getattr(cfg, sw) and not any(k.startswith(n + ".") for k in init_sd)]
     write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
                                             "data": str(data_path), "n_samples": int(len(data["cls"])),
-                                            "init": None if init is None else str(init)})
+                                            "init": None if init is None else str(init), "silenced": silenced})
     torch.manual_seed(tcfg.seed)
     model = SAFAG(cfg).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    named = list(model.named_parameters())
+    new = [p for n, p in named if n.split(".")[0] in silenced]
+    if new and tcfg.new_module_lr_scale != 1.0:
+        groups = [{"params": [p for n, p in named if n.split(".")[0] not in silenced]},
+                  {"params": new, "lr_scale": tcfg.new_module_lr_scale}]
+    else:
+        groups = [{"params": [p for _, p in named]}]
+    opt = torch.optim.AdamW(groups, lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     step, elapsed0 = 0, 0.0
     rng = np.random.default_rng(tcfg.seed)
     if init_sd is not None:
@@ -99,11 +109,12 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         return elapsed
 
     parts = {}
+    p_sample = sample_weights(data["cls"], tcfg.class_weights)
     try:
         while step < tcfg.steps:
             for g in opt.param_groups:
-                g["lr"] = _lr(step, tcfg)
-            idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False)
+                g["lr"] = _lr(step, tcfg) * g.get("lr_scale", 1.0)
+            idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False, p=p_sample)
             pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device)
             outp = model(pts, cls)
             loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step)
@@ -135,6 +146,19 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
 
 
+def sample_weights(cls: np.ndarray, class_weights) -> np.ndarray | None:
+    """Per-sample probabilities (S,) giving class k the share ``class_weights[k]`` of the batches
+    (whatever its sample count); None for uniform sampling (``class_weights`` empty)."""
+    if not class_weights:
+        return None
+    w = np.asarray(class_weights, float)
+    if w.ndim != 1 or len(w) <= int(cls.max()) or np.any(w < 0) or w[np.unique(cls)].sum() <= 0:
+        raise ToolkitError(f"train.class_weights needs one weight >= 0 per class index (0..{int(cls.max())}), got {list(w)}")
+    counts = np.bincount(cls, minlength=len(w))
+    p = w[cls] / np.maximum(counts[cls], 1)
+    return p / p.sum()
+
+
 def _init_weights(path, cfg: SafagConfig) -> dict:
     """The state dict of checkpoint ``path``, refused (naming the field) when its architecture differs."""
     obj = read_checkpoint(path)
@@ -158,8 +182,9 @@ def _load_init(model, state_dict: dict, path) -> None:
             model.silence(name)
 
 
-# optional modules newer than some checkpoints
-ADDED_MODULES = ("camera_embed", "slot_logits")
+# optional modules newer than some checkpoints, and the SafagConfig switch of each
+MODULE_SWITCH = {"camera_embed": "camera_prior", "slot_logits": "slot_scores", "mean_embed": "mean_pool"}
+ADDED_MODULES = tuple(MODULE_SWITCH)
 
 
 # SafagConfig fields an --init checkpoint may differ in: training-only settings, and modules it predates

@@ -68,6 +68,50 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_architecture(tmp_
     assert not (tmp_path / "c").exists()
 
 
+def test_modules_new_to_the_init_checkpoint_learn_at_their_own_rate(tmp_path, tiny_data):
+    """--init from a checkpoint without mean_pool: mean_embed starts silenced and is recorded as
+    such; with new_module_lr_scale 0 it stays exactly silent while the rest of the network trains."""
+    old = SafagConfig(**{**TINY.__dict__, "mean_pool": False})
+    train.run(tmp_path / "a", tiny_data, old, TrainConfig(steps=3, batch_size=6, log_every=1))
+    res = train.run(tmp_path / "b", tiny_data, TINY, TrainConfig(steps=4, batch_size=6, lr=1e-3, new_module_lr_scale=0.0),
+                    init=tmp_path / "a" / "safag.pt")
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["silenced"] == ["mean_embed"]
+    a = torch.load(tmp_path / "a" / "safag.pt", weights_only=True)["state_dict"]
+    b = torch.load(res["checkpoint"], weights_only=True)["state_dict"]
+    assert torch.count_nonzero(b["mean_embed.weight"]) == 0 and torch.count_nonzero(b["mean_embed.bias"]) == 0
+    assert not torch.allclose(a["embed.0.weight"], b["embed.0.weight"])
+
+
+def test_class_weights_set_each_class_share_of_the_batches():
+    """train.class_weights: class k gets the share w_k / sum(w) of the drawn samples whatever its
+    sample count; () is uniform over samples; a weight list too short for the data is refused."""
+    cls = np.array([0] * 50 + [1] * 150 + [2] * 100)
+    p = train.sample_weights(cls, (1, 1, 2))
+    assert train.sample_weights(cls, ()) is None
+    idx = np.random.default_rng(0).choice(len(cls), 20000, p=p)
+    share = np.bincount(cls[idx], minlength=3) / len(idx)
+    # 20000 draws: the binomial standard deviation of a 25-50% share is <= 0.0036, so 0.015 is > 4 sigma
+    assert np.allclose(share, [0.25, 0.25, 0.5], atol=0.015), share
+    with pytest.raises(ToolkitError, match="class_weights"):
+        train.sample_weights(cls, (1, 1))
+
+
+def test_release_records_every_stage_and_the_total_time():
+    """A checkpoint fine-tuned from an already fine-tuned one: the card lists each earlier stage
+    (newest first) and the total time of all of them."""
+    from safag.release import _stage_lines, chain_stages
+
+    m1 = {"steps": 10, "train_time_s": 3600.0, "train": {"lr": 1}}
+    m2 = chain_stages({"steps": 20, "train_time_s": 1800.0, "train": {"lr": 2}}, "a.pt", m1)
+    m3 = chain_stages({"steps": 30, "train_time_s": 900.0, "train": {"lr": 3}}, "b.pt", m2)
+    assert m2["total_train_time_s"] == 5400.0 and m3["total_train_time_s"] == 6300.0
+    lines = _stage_lines(m3)
+    assert len(lines) == 3 and "`b.pt` (20 steps, 0.50 h" in lines[0] and "`a.pt` (10 steps, 1.00 h" in lines[1]
+    assert lines[2].endswith("1.75 h")
+    # a start that is not fine-tuned itself: one earlier stage
+    assert len(_stage_lines(m2)) == 2
+
+
 def test_predict_api(tmp_path):
     torch.manual_seed(0)
     from safag.checkpoint import save_checkpoint

@@ -144,18 +144,19 @@ def test_fixed_noise_keeps_candidate_identity_in_training():
 
 
 def test_silenced_modules_leave_predictions_of_an_older_model_unchanged():
-    """Fine-tuning (--init) from a checkpoint without camera_prior / slot_scores: after silence()
-    those modules add exactly nothing."""
+    """Fine-tuning (--init) from a checkpoint without camera_prior / slot_scores / mean_pool: after
+    silence() those modules add exactly nothing."""
     torch.manual_seed(0)
-    old = SAFAG(SafagConfig(**{**TINY.__dict__, "camera_prior": False, "slot_scores": False})).eval()
+    added = ("camera_embed", "slot_logits", "mean_embed")
+    old = SAFAG(SafagConfig(**{**TINY.__dict__, "camera_prior": False, "slot_scores": False, "mean_pool": False})).eval()
     new = SAFAG(TINY).eval()
     missing, unexpected = new.load_state_dict(old.state_dict(), strict=False)
-    assert not unexpected and {k.split(".")[0] for k in missing} == {"camera_embed", "slot_logits"}
+    assert not unexpected and {k.split(".")[0] for k in missing} == set(added)
     p = torch.tensor(_cloud(64, 3), dtype=torch.float32)[None]
     with torch.no_grad():
         before = new(p, torch.tensor([3]))["R_cp"]
-        new.silence("camera_embed")
-        new.silence("slot_logits")
+        for name in added:
+            new.silence(name)
         ref, got = old(p, torch.tensor([3])), new(p, torch.tensor([3]))
     assert not torch.allclose(before, ref["R_cp"], atol=1e-4)  # unsilenced, the new modules do act
     assert torch.allclose(got["R_cp"], ref["R_cp"], atol=1e-6) and torch.allclose(got["t_cp"], ref["t_cp"], atol=1e-6)
