@@ -209,7 +209,7 @@ class Tracker:
             why = (f"fitness {r.fitness:.2f}, inlier RMSE {r.inlier_rmse_m * 1000:.1f} mm, "
                    f"{step_m * 1000:.0f} mm / {step_deg:.1f} deg from the prediction")
             kid2, r2 = self._relocalise(cloud, T_prior)
-            if r2 is not None and (failed or r2.fitness > r.fitness + 0.05):
+            if r2 is not None and (failed or (r2.fitness > r.fitness + 0.05 and self._near(kid2, r2, T_prior))):
                 kid, r, kf = kid2, r2, self.keyframes[kid2]
                 relocalised = f"against keyframe {kid} (frame {kf.frame}) after {why}"
             elif failed:
@@ -228,6 +228,14 @@ class Tracker:
             out.is_keyframe = True
             out.keyframe, out.T_kf_c = len(self.keyframes) - 1, np.eye(4)
         return out
+
+    def _near(self, kid: int, r: IcpResult, T_prior: np.ndarray) -> bool:
+        """Whether the pose ``r`` gives against keyframe ``kid`` is within the step limits of the
+        prediction. A frame whose tracking only looked doubtful (low fitness, pose near the
+        prediction) may switch to a better-fitting re-localisation nearby, not jump: on the flat laptop
+        scan with 10 cm keyframes one such switch went 45 cm off and derailed the rest of the scan."""
+        step_m, step_deg = _step(inv_T(self.keyframes[kid].T_wc) @ T_prior, r.T_ts)
+        return step_m <= self.cfg.max_step_m and step_deg <= self.cfg.max_step_deg
 
     def _relocalise(self, cloud: TrackingCloud, T_prior: np.ndarray):
         """Retry against recent keyframes from the prediction and from each keyframe's own pose,

@@ -336,3 +336,30 @@ def test_point_to_plane_information_leaves_a_flat_view_free():
     box.normals = o3d.utility.Vector3dVector(nrm)
     lam = np.linalg.eigvalsh(point_to_plane_information(box, box, 0.015, np.eye(4)))
     assert lam[0] > 1e-3 * lam[-1]  # measured 0.0036 (rotations about the camera 0.5 m away); the plane: 0
+
+
+@pytest.mark.parametrize("reloc_offset_m, switched", [(0.02, True), (0.45, False)])
+def test_doubtful_frame_does_not_jump_to_a_far_relocalisation(monkeypatch, reloc_offset_m, switched):
+    """A frame whose tracking is only doubtful (fitness below relocalise_min_fitness, pose at the
+    prediction) takes a better-fitting re-localisation only if it lies within the step limits of the
+    prediction; a 45 cm jump (as one on the flat laptop scan with 10 cm keyframes, which derailed the
+    rest of the scan) is refused and the tracked pose kept."""
+    from recon import odometry
+    from recon.preprocess import TrackingCloud
+
+    cfg = ReconConfig()
+    pts = np.random.default_rng(0).uniform(-0.2, 0.2, (cfg.min_points + 10, 3)) + [0, 0, 0.6]
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    cloud = TrackingCloud(pc, pc, None, 0.0, 0.01, 0.004)
+    tracker = odometry.Tracker(cfg)
+    tracker.track(0, cloud)  # keyframe 0 at the origin
+    far = make_T(np.eye(3), [reloc_offset_m, 0, 0])
+    # tracking returns the prediction (identity: no motion yet) with a doubtful fitness of 0.5
+    monkeypatch.setattr(odometry, "register", lambda src, tgt, T_init, T_prior, c: odometry.IcpResult(
+        T_init.copy(), 0.5, 0.004, 0.05, False))
+    monkeypatch.setattr(odometry.Tracker, "_relocalise", lambda self, c, T_prior: (
+        0, odometry.IcpResult(far, 0.9, 0.003, 0.05, False)))
+    out = tracker.track(1, cloud)
+    assert (out.relocalised is not None) == switched
+    expected_x = reloc_offset_m if switched else 0.0
+    assert out.T_wc[0, 3] == pytest.approx(expected_x, abs=1e-9)  # exactly the pose that was chosen
