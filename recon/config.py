@@ -43,7 +43,15 @@ class ReconConfig:
     icp_iterations: tuple = (30, 30)
     """Iterations of the two ICP stages."""
     tukey_k_m: float = 0.02
-    """Tukey loss parameter of the robust kernel (paper: k = 0.02)."""
+    """Tukey loss parameter of the robust kernel (paper: k = 0.02); tracking's coarse stage, loop and
+    skip edges and the refinement use it."""
+    tukey_k_fine_m: float | None = 0.005
+    """Tukey parameter of tracking's fine stage (None: tukey_k_m). Beyond the paper: with k = 2 cm in
+    both stages the tracked orbit came out 0.3 % small (a similarity fit of the drawer cabinet's
+    trajectory: scale 0.997, the data itself unbiased), residuals of a few millimetres (mixed pixels at
+    depth edges, bent normals at box edges) still pulling; 5 mm in the fine stage only: refined ATE
+    drawer cabinet 3.03 -> 2.0-2.2 mm, button panel 1.6 -> 1.2, bucket 2.5 -> 2.85 (docs/recon.md).
+    5 mm in the coarse stage too broke the button panel's tracking (11.7 mm)."""
     min_fitness: float = 0.20
     """Frames need ICP fitness above this to be fused (paper: 0.20)."""
     max_inlier_rmse_m: float = 0.03
@@ -136,6 +144,8 @@ class ReconConfig:
     refine_iterations: int = 10
     """ICP iterations of the refinement (it starts within millimetres: 10 and 20 gave the same ATE on
     the laptop and button-panel scans, 10 in about 70 % of the time)."""
+    refine_tukey_k_m: float | None = None
+    """Tukey parameter of the refinement (None: tukey_k_m)."""
     refine_cull_backfaces: bool = True
     """Per frame, only model points whose normal faces that frame's camera centre (n . (c - p) > 0, by
     its loop-closed pose) are ICP targets (``refine.facing_camera``). The thin laptop lid's back face

@@ -29,15 +29,19 @@ class IcpResult:
     degenerate: bool  # weak directions were taken from the prior
 
 
+def fine_tukey_k_m(cfg: ReconConfig) -> float:
+    return cfg.tukey_k_m if cfg.tukey_k_fine_m is None else cfg.tukey_k_fine_m
+
+
 def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, cfg: ReconConfig) -> reg.RegistrationResult:
     """Coarse-then-fine point-to-plane ICP with a Tukey kernel; returns the fine stage's result
     (transformation maps source into target)."""
-    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.tukey_k_m))
     tgt.ensure_normals()
     T = np.asarray(T_init, dtype=np.float64)
     res = None
-    for (s, t), dist, iters in zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)), cfg.icp_max_dist_m,
-                                   cfg.icp_iterations):
+    for (s, t), dist, iters, k in zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)), cfg.icp_max_dist_m,
+                                      cfg.icp_iterations, (cfg.tukey_k_m, fine_tukey_k_m(cfg))):
+        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k))
         res = reg.registration_icp(s, t, dist, T, est, reg.ICPConvergenceCriteria(1e-6, 1e-6, iters))
         T = np.asarray(res.transformation)
     return res
@@ -95,7 +99,7 @@ def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior
         return IcpResult(T, float(res.fitness), float(res.inlier_rmse), 0.0, False)
     p = np.asarray(src.fine.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     H, c, L = point_to_plane_hessian(p, np.asarray(tgt.fine.points)[corr[:, 1]],
-                                     np.asarray(tgt.fine.normals)[corr[:, 1]], cfg.tukey_k_m)
+                                     np.asarray(tgt.fine.normals)[corr[:, 1]], fine_tukey_k_m(cfg))
     if T_prior is None:
         lam = np.linalg.eigvalsh(H)
         return IcpResult(T, float(res.fitness), float(res.inlier_rmse), float(max(lam[0], 0) / max(lam[-1], 1e-12)), False)

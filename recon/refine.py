@@ -88,7 +88,8 @@ def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np
     points (the table's many points would make the object's weak directions look weaker still).
     Returns (T_wc refined, fitness, accepted); a result with fitness <= min_fitness or a step beyond
     max_step_m / max_step_deg is not accepted and ``T_wc`` is returned unchanged."""
-    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.tukey_k_m))
+    k_m = cfg.tukey_k_m if cfg.refine_tukey_k_m is None else cfg.refine_tukey_k_m
+    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k_m))
     src_pts = np.asarray(cloud.coarse.points)
     n_obj = len(src_pts)
     if cfg.refine_table and len(cloud.table_pts):
@@ -103,7 +104,7 @@ def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np
     T = rigid(np.asarray(res.transformation))
     p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     H, c, L = point_to_plane_hessian(p, np.asarray(target.points)[corr[:, 1]],
-                                     np.asarray(target.normals)[corr[:, 1]], cfg.tukey_k_m)
+                                     np.asarray(target.normals)[corr[:, 1]], k_m)
     T, _, _ = constrain_weak_directions(T, T_wc, H, c, L, cfg.degeneracy_ratio)
     T = rigid(T)
     step_m, step_deg = _step(T_wc, T)
