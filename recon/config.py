@@ -101,7 +101,7 @@ class ReconConfig:
     """Information matrix of every pose-graph edge (odometry, loop, skip) from its point-to-plane
     residuals (``loop_closure.point_to_plane_information``) instead of Open3D's point-to-point
     ``get_information_matrix_from_point_clouds``, which also trusts the directions a view leaves
-    free. Off by default (docs/recon.md): on the ground-truth benchmark's half-resolution
+    free. Off by default (docs/recon.md; measured before tukey_k_fine_m): on the ground-truth benchmark's half-resolution
     drawer_cabinet_7202, three keyframe edges 12-17 mm off along such directions and one loop, it
     takes the refined ATE from 8.98 to 3.38 mm (its 10 scans: mean 2.85 -> 2.28 mm, worst 8.98 ->
     4.54), and the benchmark's 5 scans' mean from 2.19 to 2.03 mm; but the drawer cabinet, the one
@@ -112,8 +112,8 @@ class ReconConfig:
     skip_edges: tuple = (2,)
     """Extra pose-graph edges keyframe k + d -> k for each d here (empty: none), registered by
     ``loop_closure.register_skip`` and kept when they pass the loop edges' checks (loop_min_fitness,
-    max_inlier_rmse_m, loop_min_eig_ratio); uncertain edges like the loops. With the refinement's
-    back-face culling (refine_cull_backfaces), refined ATE on the benchmark's 5 scans drawer cabinet /
+    max_inlier_rmse_m, loop_min_eig_ratio); uncertain edges like the loops. Measured before
+    tukey_k_fine_m: with the refinement's back-face culling (refine_cull_backfaces), refined ATE on the benchmark's 5 scans drawer cabinet /
     storage box / laptop / bucket / button panel 3.07 / 1.14 / 3.01 / 3.68 / 1.85 mm without them,
     2.74-3.04 / 0.94 / 2.79-2.95 / 2.40-2.63 / 1.65 with (two benchmark runs 2.86-2.94 / 0.94-0.95 /
     2.82-2.94 / 2.58-2.62 / 1.63-1.74); the benchmark's loop_closure 3.8 -> 6.6-8.4 ms a frame (loaded). k + 2 and k + 3, the loop edges'
@@ -145,7 +145,8 @@ class ReconConfig:
     """ICP iterations of the refinement (it starts within millimetres: 10 and 20 gave the same ATE on
     the laptop and button-panel scans, 10 in about 70 % of the time)."""
     refine_tukey_k_m: float | None = None
-    """Tukey parameter of the refinement (None: tukey_k_m)."""
+    """Tukey parameter of the refinement (None: tukey_k_m). With tukey_k_fine_m 5 mm, 5 / 10 / 20 mm
+    here gave 1.88-2.02 mm on the drawer cabinet and the other 4 scans within 0.1 mm: kept at 2 cm."""
     refine_cull_backfaces: bool = True
     """Per frame, only model points whose normal faces that frame's camera centre (n . (c - p) > 0, by
     its loop-closed pose) are ICP targets (``refine.facing_camera``). The thin laptop lid's back face
