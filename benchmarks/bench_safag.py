@@ -279,9 +279,10 @@ def diagnose(paths) -> tuple:
               + "\n".join(rows))
     # every checkpoint against the baseline, per class, on the full test sets
     base = {split: evaluate.score(evaluate.baseline_dataset(d), d) for split, d in sets.items()}
+    models = {str(p): load_checkpoint(p)[0] for p in paths}
     scores = {}
     for p in paths:
-        model, _ = load_checkpoint(p)
+        model = models[str(p)]
         scores[str(p)] = {split: evaluate.score(evaluate.predict_dataset(model, d)[0], d) for split, d in sets.items()}
     head = "| class | split | OBB | " + " | ".join(f"`{p}`" for p in paths) + " |\n|---|---|---|" + "---|" * len(paths)
     trows = []
@@ -301,7 +302,7 @@ def diagnose(paths) -> tuple:
     md.append("**Rotation error (deg, CONVENTIONS.md protocol) per class, each checkpoint vs the OBB baseline** "
               "(full test sets, 40 per class)\n\n" + head + "\n" + "\n".join(trows))
     for p in paths:
-        model, _ = load_checkpoint(p)
+        model = models[str(p)]
         rec, lines = {}, []
         for split, d in sets.items():
             dd = cls_subset(d, door)

@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 from core.se3 import inv_T, rotation_angle_rad
 
 from .config import ReconConfig
-from .odometry import Keyframe, point_to_plane_hessian, register
+from .odometry import Keyframe, hessian_eig_ratio, point_to_plane_hessian, register
 
 reg = o3d.pipelines.registration
 
@@ -45,8 +45,7 @@ def register_skip(src: Keyframe, tgt: Keyframe, T_init: np.ndarray, cfg: ReconCo
     p = np.asarray(s_pc.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     H, _, _ = point_to_plane_hessian(p, np.asarray(t_pc.points)[corr[:, 1]], np.asarray(t_pc.normals)[corr[:, 1]],
                                      cfg.tukey_k_m)
-    lam = np.linalg.eigvalsh(H)
-    return T, float(res.fitness), float(res.inlier_rmse), float(max(lam[0], 0) / max(lam[-1], 1e-12))
+    return T, float(res.fitness), float(res.inlier_rmse), hessian_eig_ratio(H)
 
 
 def point_to_plane_information(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, max_dist_m: float,

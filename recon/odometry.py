@@ -64,6 +64,12 @@ def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_norma
     return (J * w[:, None]).T @ J, c, L
 
 
+def hessian_eig_ratio(H: np.ndarray) -> float:
+    """Smallest / largest eigenvalue of a 6x6 point-to-plane Hessian (1 = isotropic, 0 = a free direction)."""
+    lam = np.linalg.eigvalsh(H)
+    return float(max(lam[0], 0.0) / max(lam[-1], 1e-12))
+
+
 def constrain_weak_directions(T_icp: np.ndarray, T_prior: np.ndarray, H: np.ndarray, c: np.ndarray,
                               L: float, ratio: float) -> tuple[np.ndarray, float, bool]:
     """Pull the ICP solution towards the prior along weakly constrained directions.
@@ -101,8 +107,7 @@ def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior
     H, c, L = point_to_plane_hessian(p, np.asarray(tgt.fine.points)[corr[:, 1]],
                                      np.asarray(tgt.fine.normals)[corr[:, 1]], fine_tukey_k_m(cfg))
     if T_prior is None:
-        lam = np.linalg.eigvalsh(H)
-        return IcpResult(T, float(res.fitness), float(res.inlier_rmse), float(max(lam[0], 0) / max(lam[-1], 1e-12)), False)
+        return IcpResult(T, float(res.fitness), float(res.inlier_rmse), hessian_eig_ratio(H), False)
     T2, ratio, degenerate = constrain_weak_directions(T, T_prior, H, c, L, cfg.degeneracy_ratio)
     fitness, rmse = float(res.fitness), float(res.inlier_rmse)
     if degenerate:  # score the constrained pose, not ICP's
