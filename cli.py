@@ -413,6 +413,18 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
         typer.echo(f"wrote {json_out}")
 
 
+@model_app.command("calibrate")
+@user_errors
+def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpoint (rewritten in place unless --out)."),
+                    data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Its training set (.npz)."),
+                    out: Optional[Path] = typer.Option(None, help="Write the calibrated checkpoint here instead.")):
+    """Fit the post-steps' hinge-side probe (safag/post.py) on the training set; `train` does this itself."""
+    from safag import train
+
+    probe = train.calibrate(checkpoint, data, out)
+    typer.echo(f"hinge probe fitted on {probe['n_train']} samples -> {out or checkpoint}")
+
+
 @model_app.command("release")
 @user_errors
 def model_release(run: Path = typer.Option(..., help="A finished `model train` run folder."),

@@ -56,16 +56,25 @@ def main_tables(per_class: int, seconds: float) -> tuple:
         t0 = time.perf_counter()
         T, axis = evaluate.predict_dataset(model, data)
         res = evaluate.score(T, data, axis)
+        net = evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)
         base = evaluate.score(evaluate.baseline_dataset(data), data)
-        out[split] = {"safag": res, "obb_baseline": base, "predict_s": time.perf_counter() - t0}
-        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint), {split} split"))
+        out[split] = {"safag": res, "safag_network_only": net, "obb_baseline": base, "predict_s": time.perf_counter() - t0}
+        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint, with its post-steps), {split} split"))
         md.append(evaluate.format_table(base, f"OBB baseline (class rules), {split} split, same samples"))
         beats = [c for c in res["per_class"] if res["per_class"][c]["rot_err_deg"] < base["per_class"][c]["rot_err_deg"]]
-        md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes "
-                  f"({', '.join(c for c in CLASS_NAMES if c not in beats) or 'all'} not).")
+        losers = [c for c in CLASS_NAMES if c in res["per_class"] and c not in beats]
+        md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes"
+                  + (f" ({', '.join(losers)} not)." if losers else "."))
+        md.append(f"**Rotation error (deg), {split}: the network alone, with the post-steps (safag/post.py), the baseline**\n\n"
+                  "| class | network | + post-steps | OBB | margin over OBB |\n|---|---|---|---|---|\n"
+                  + "\n".join(f"| {c} | {net['per_class'][c]['rot_err_deg']:.2f} | {res['per_class'][c]['rot_err_deg']:.2f} | "
+                               f"{base['per_class'][c]['rot_err_deg']:.2f} | {base['per_class'][c]['rot_err_deg'] - res['per_class'][c]['rot_err_deg']:+.2f} |"
+                               for c in res["per_class"])
+                  + f"\n| **mean** | {net['mean']['rot_err_deg']:.2f} | {res['mean']['rot_err_deg']:.2f} | {base['mean']['rot_err_deg']:.2f} | "
+                    f"{base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
     tp = evaluate.throughput(model, seconds=seconds)
     out["throughput_cpu"] = tp
-    md.append("**Inference throughput (this CPU, 1 thread per process as trained; no GPU in this session)**\n\n"
+    md.append("**Inference throughput, network + post-steps (this CPU, 1 thread per process as trained; no GPU in this session)**\n\n"
               "| batch | samples/s | ms per batch |\n|---|---|---|\n"
               + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} |" for k, v in tp.items()))
     return "\n\n".join(md), out
@@ -102,7 +111,7 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
             train.run(Path(tmp) / "run", DATA_DIR / "train_seen.npz", cfg, tcfg)
             secs = time.perf_counter() - t0
             model, _ = load_checkpoint(Path(tmp) / "run" / "safag.pt")
-        T, axis = evaluate.predict_dataset(model, test)
+        T, axis = evaluate.predict_dataset(model, test, post=False)
         data[name] = {"override": over, "mean": evaluate.score(T, test, axis)["mean"], "train_s": secs,
                       "command": command_line()}
         print(name, data[name]["mean"]["rot_err_deg"], flush=True)
@@ -131,7 +140,7 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
 
 
 def curve(paths, per_class: int) -> tuple:
-    """Mean test errors of intermediate training checkpoints (how much more training helps)."""
+    """Mean test errors of intermediate training checkpoints (how much more training helps); the network alone."""
     from safag import evaluate
     from safag.checkpoint import read_checkpoint, load_checkpoint
     from safag.data import default_test_path, load_npz
@@ -145,7 +154,7 @@ def curve(paths, per_class: int) -> tuple:
         r = {}
         for split in ("seen", "unseen"):
             d = _subset(load_npz(default_test_path(split)), per_class)
-            T, axis = evaluate.predict_dataset(model, d)
+            T, axis = evaluate.predict_dataset(model, d, post=False)
             r[split] = evaluate.score(T, d, axis)["mean"]
         data.append({"checkpoint": str(p), "step": step, "train_s": secs, **r})
         rows.append(f"| `{p}` | {step} | {secs / 3600:.2f} | {r['seen']['rot_err_deg']:.2f} | {r['unseen']['rot_err_deg']:.2f} | "
@@ -235,7 +244,7 @@ def diagnose(paths) -> tuple:
     """Why SAFAG loses to the OBB baseline on hinge_door, slider_lid and slider_button (unseen):
     error modes, whether the data show the hinge side at all (a linear probe on point density),
     what the mirror loss charges for the wrong hinge side, and where the axis error of the round
-    classes comes from (candidates vs aggregation vs the canonical frame)."""
+    classes comes from (candidates vs aggregation vs the canonical frame). The network alone (no post-steps)."""
     import numpy as np
     import torch
 
@@ -283,7 +292,7 @@ def diagnose(paths) -> tuple:
     scores = {}
     for p in paths:
         model = models[str(p)]
-        scores[str(p)] = {split: evaluate.score(evaluate.predict_dataset(model, d)[0], d) for split, d in sets.items()}
+        scores[str(p)] = {split: evaluate.score(evaluate.predict_dataset(model, d, post=False)[0], d) for split, d in sets.items()}
     head = "| class | split | OBB | " + " | ".join(f"`{p}`" for p in paths) + " |\n|---|---|---|" + "---|" * len(paths)
     trows = []
     for split in sets:
@@ -306,7 +315,7 @@ def diagnose(paths) -> tuple:
         rec, lines = {}, []
         for split, d in sets.items():
             dd = cls_subset(d, door)
-            T, _ = evaluate.predict_dataset(model, dd)
+            T, _ = evaluate.predict_dataset(model, dd, post=False)
             Tb = np.stack([obb_pose(x, "hinge_door") for x in dd["points"]])
             for who, TT in (("SAFAG", T), ("OBB", Tb)):
                 e = np.mean([rotation_error_deg(a[:3, :3], b[:3, :3], "hinge_door") for a, b in zip(TT, dd["T_cp"])])
@@ -359,7 +368,7 @@ def diagnose(paths) -> tuple:
                 rec[f"{cname}_{split}_axis"] = r
                 arows.append(f"| {cname} | {split} | " + " | ".join(f"{v:.2f}" for v in r.values()) + " |")
                 if cname == "slider_button" and split == "unseen":
-                    T, _ = evaluate.predict_dataset(model, dd)
+                    T, _ = evaluate.predict_dataset(model, dd, post=False)
                     e = np.array([rotation_error_deg(a[:3, :3], b[:3, :3], cname) for a, b in zip(T, dd["T_cp"])])
                     eb = np.array([rotation_error_deg(obb_pose(x, cname)[:3, :3], b[:3, :3], cname) for x, b in zip(dd["points"], dd["T_cp"])])
                     fam, host = np.array(dd["family"]), np.array(dd["host"])
@@ -387,6 +396,74 @@ def diagnose(paths) -> tuple:
     return "\n\n".join(md), out
 
 
+POST_GRID = {"flatness_scale": (0.15, 0.25, 0.4, 0.6, float("inf")), "flatness_power": (1.0, 2.0), "max_angle_deg": (30.0, 45.0, 60.0)}
+
+
+def post_grid(per_class_train: int = 250) -> tuple:
+    """How the post-steps' settings (safag/post.py) were chosen: every grid point of the normal blend
+    scored on train_seen (the choice: the lowest mean over the 9 classes, among finite flatness
+    scales, since a weight that ignores flatness trusts a plane fit on curved parts), with the test
+    splits shown beside, and the hinge probe's C by 5-fold cross-validation on train_seen's doors."""
+    import itertools
+    from dataclasses import replace
+
+    import numpy as np
+
+    from core.gapart import CLASS_NAMES
+    from safag import evaluate
+    from safag.checkpoint import load_checkpoint
+    from safag.data import DATA_DIR, default_test_path, load_npz
+    from safag.post import PostConfig, fit_hinge_probe, hinge_logit, refine_poses
+
+    model, _ = load_checkpoint()
+    sets = {"train_seen": _subset(load_npz(DATA_DIR / "train_seen.npz"), per_class_train),
+            "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen"))}
+    raw = {k: evaluate.predict_dataset(model, d, post=False)[0] for k, d in sets.items()}
+    names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
+    lid = CLASS_NAMES.index("slider_lid")
+    rows, out = [], {"grid": []}
+    for fs, fp, ma in itertools.product(*POST_GRID.values()):
+        if fs == float("inf") and fp != 1.0:
+            continue
+        cfg = replace(PostConfig(), flatness_scale=fs, flatness_power=fp, max_angle_deg=ma, hinge_side=False)
+        sc = {k: evaluate.score(refine_poses(raw[k], d["points"], names[k], cfg), d) for k, d in sets.items()}
+        r = {"flatness_scale": fs, "flatness_power": fp, "max_angle_deg": ma,
+             **{k: {"mean": v["mean"]["rot_err_deg"], "slider_lid": v["per_class"]["slider_lid"]["rot_err_deg"]} for k, v in sc.items()}}
+        out["grid"].append(r)
+    base = {k: evaluate.score(raw[k], d)["mean"]["rot_err_deg"] for k, d in sets.items()}
+    finite = [r for r in out["grid"] if np.isfinite(r["flatness_scale"])]
+    best = min(finite, key=lambda r: r["train_seen"]["mean"])
+    out["chosen"] = {k: best[k] for k in POST_GRID}
+    for r in sorted(out["grid"], key=lambda r: r["train_seen"]["mean"]):
+        mark = " **chosen**" if r is best else ""
+        rows.append(f"| {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | {r['train_seen']['mean']:.2f}{mark} | "
+                    f"{r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
+    md = ["**Normal blend settings** (hinge step off; mean rotation error over the 9 classes, deg). Chosen: the lowest "
+          "train_seen mean among finite flatness scales. The test columns are shown, not used. Network alone: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in base.items()) + f" (slider_lid is class {lid + 1}).\n\n"
+          "| flatness_scale | power | max angle | train_seen | test_seen | test_unseen | slider_lid seen | slider_lid unseen |\n"
+          "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
+    # hinge probe: C by 5-fold cross-validation on the training doors
+    door = CLASS_NAMES.index("hinge_door")
+    tr = sets["train_seen"]
+    sel = np.nonzero(tr["cls"] == door)[0]
+    fold = np.arange(len(sel)) % 5
+    cv = {}
+    for C in (0.1, 1.0, 10.0):
+        acc = []
+        for f in range(5):
+            probe = fit_hinge_probe([tr["points"][i] for i in sel[fold != f]], tr["T_cp"][sel[fold != f], :3, :3], C)
+            for i in sel[fold == f]:
+                logit, F = hinge_logit(tr["points"][i], probe)
+                acc.append((logit > 0) == (tr["T_cp"][i, :3, 1] @ F[:, 1] > 0))
+        cv[C] = float(np.mean(acc))
+    out["hinge_probe_cv"] = cv
+    md.append("**Hinge probe** (logistic regression on the 10 x 3 density histogram): 5-fold cross-validated hinge-side "
+              f"accuracy on the {len(sel)} train_seen doors by L2 strength C: "
+              + ", ".join(f"C = {C:g}: {100 * a:.0f}%" for C, a in cv.items()) + f". Chosen: C = {max(cv, key=cv.get):g}.")
+    return "\n\n".join(md), out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="10 samples per class, 1 s timing")
@@ -398,6 +475,7 @@ def main():
     ap.add_argument("--curve", nargs="*", default=[], help="training checkpoints to score (error vs steps)")
     ap.add_argument("--skip-tables", action="store_true")
     ap.add_argument("--diagnose", nargs="*", default=[], help="checkpoints to diagnose on the classes losing to the baseline")
+    ap.add_argument("--post-grid", action="store_true", help="how the post-steps' settings were chosen (train_seen)")
     args = ap.parse_args()
     import torch
 
@@ -415,6 +493,11 @@ def main():
         md, data = diagnose(args.diagnose)
         md += f"\n\nDiagnosis runtime {time.perf_counter() - t1:.0f} s."
         print(write_result("safag_diagnose", "SAFAG: why it loses to the OBB baseline on some classes", md, data))
+    if args.post_grid:
+        t1 = time.perf_counter()
+        md, data = post_grid()
+        md += f"\n\nGrid runtime {time.perf_counter() - t1:.0f} s."
+        print(write_result("safag_post", "SAFAG post-steps: how their settings were chosen", md, data))
     if args.ablations:
         t1 = time.perf_counter()
         variants = [int(v) for v in args.variants.split(",")] if args.variants else None

@@ -29,13 +29,17 @@ def load_model(checkpoint=None, device: str = "cpu"):
     return model
 
 
-def _prepare(points_c, n_points: int, seed: int) -> np.ndarray:
+def _finite(points_c) -> np.ndarray:
     p = np.asarray(points_c, dtype=np.float32)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ShapeError(f"points must be (N, 3) camera-frame metres, got {p.shape}")
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) < 16:
         raise ShapeError(f"need at least 16 finite part points, got {len(p)}")
+    return p
+
+
+def _sample(p: np.ndarray, n_points: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)  # fixed: the same input always gives the same pose
     return p[rng.choice(len(p), n_points, replace=len(p) < n_points)]
 
@@ -49,9 +53,13 @@ def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) 
         raise ShapeError(f"{len(list_of_points)} point sets but {len(list_of_classes)} classes")
     if len(list_of_points) == 0:
         return np.zeros((0, 4, 4))
+    from .post import refine_poses
+
     n = model.cfg.n_points
-    pts = np.stack([_prepare(p, n, 0) for p in list_of_points])  # same sample whatever the batch
-    cls = np.array([get_class(c).id - 1 for c in list_of_classes], np.int64)
+    finite = [_finite(p) for p in list_of_points]
+    pts = np.stack([_sample(p, n, 0) for p in finite])  # same sample whatever the batch
+    classes = [get_class(c) for c in list_of_classes]
+    cls = np.array([c.id - 1 for c in classes], np.int64)
     device = next(model.parameters()).device
     out = np.tile(np.eye(4), (len(pts), 1, 1))
     model.eval()
@@ -60,7 +68,8 @@ def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) 
             o = model(torch.as_tensor(pts[s:s + batch_size], device=device), torch.as_tensor(cls[s:s + batch_size], device=device))
             out[s:s + batch_size, :3, :3] = o["R_cp"].double().cpu().numpy()
             out[s:s + batch_size, :3, 3] = o["t_cp"].double().cpu().numpy()
-    return out
+    # the post-steps see every finite point, not only the network's sample
+    return refine_poses(out, finite, [c.name for c in classes], model.post_cfg, model.hinge_probe)
 
 
 def predict(model, points_c, class_name) -> np.ndarray:

@@ -15,6 +15,7 @@ from core.errors import ToolkitError
 from core.io import write_bytes_atomic
 
 from .config import SafagConfig
+from .post import PostConfig
 
 FORMAT = "safag-checkpoint"
 # SafagConfig switches newer than the first checkpoints: a saved config without one predates it (off)
@@ -23,11 +24,13 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "safag_de
 
 
 def save_checkpoint(path, model, meta: dict | None = None, train_state: dict | None = None, half: bool = False) -> None:
-    """Write atomically (an interrupted save leaves the previous file)."""
+    """Write atomically (an interrupted save leaves the previous file). The model's post-step
+    settings and fitted hinge probe (safag/post.py) travel in ``"post"``."""
     from core.config import config_dict
 
     sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu() for k, v in model.state_dict().items()}
-    obj = {"format": FORMAT, "version": 1, "config": config_dict(model.cfg), "state_dict": sd, "meta": meta or {}}
+    obj = {"format": FORMAT, "version": 1, "config": config_dict(model.cfg), "state_dict": sd, "meta": meta or {},
+           "post": {"config": config_dict(model.post_cfg), "hinge_probe": model.hinge_probe}}
     if train_state is not None:
         obj["train"] = train_state
     buf = io.BytesIO()
@@ -70,4 +73,10 @@ def load_checkpoint(path=None, device: str = "cpu"):
         model.load_state_dict(float_state_dict(obj))
     except RuntimeError as e:
         raise ToolkitError(f"{path}: weights do not match its config ({str(e)[:200]})") from None
+    post = obj.get("post") or {}  # checkpoints older than the post-steps: default settings, no hinge probe
+    try:
+        model.post_cfg = load_config(PostConfig, None, **post.get("config", {}))
+    except ToolkitError as e:
+        raise ToolkitError(f"{path}: post-step settings: {e}") from None
+    model.hinge_probe = post.get("hinge_probe")
     return model.to(device).eval(), obj

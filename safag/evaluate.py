@@ -16,9 +16,12 @@ from .baseline import obb_pose
 TABLE_KEYS = ("rot_err_deg", "rot_err_safag_deg", "trans_err_cm", *THRESHOLD_KEYS)
 
 
-def predict_dataset(model, data: dict, batch_size: int = 32) -> tuple:
-    """(T_cp (S, 4, 4), learned axis (S, 3) in the part frame, unit) for a dataset dict."""
+def predict_dataset(model, data: dict, batch_size: int = 32, post: bool = True) -> tuple:
+    """(T_cp (S, 4, 4), learned axis (S, 3) in the part frame, unit) for a dataset dict. ``post``:
+    the model's post-steps (safag/post.py) from all the stored points; False: the network alone."""
     import torch
+
+    from .post import refine_poses
 
     pts = data["points"]
     n = model.cfg.n_points
@@ -36,6 +39,8 @@ def predict_dataset(model, data: dict, batch_size: int = 32) -> tuple:
             T[s:s + batch_size, :3, 3] = o["t_cp"].double().numpy()
             a = o["axis_pi"].double().numpy()
             axis[s:s + batch_size] = a / np.linalg.norm(a, axis=1, keepdims=True)
+    if post:
+        T = refine_poses(T, data["points"], [CLASS_NAMES[c] for c in data["cls"]], model.post_cfg, model.hinge_probe)
     return T, axis
 
 
@@ -66,8 +71,11 @@ def score(T_pred: np.ndarray, data: dict, axis=None) -> dict:
 
 
 def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds: float = 3.0) -> dict:
-    """Inference samples per second at each batch size (random part-sized clouds, warm start)."""
+    """Inference samples per second at each batch size (random part-sized clouds, warm start), the
+    network and its post-steps (safag/post.py) together."""
     import torch
+
+    from .post import refine_poses
 
     n = n_points or model.cfg.n_points
     out = {}
@@ -76,11 +84,19 @@ def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds:
     for b in batch_sizes:
         pts = torch.as_tensor(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6], dtype=torch.float32)
         cls = torch.as_tensor(rng.integers(0, len(CLASSES), b))
+        names, pts_np = [CLASS_NAMES[c] for c in cls.tolist()], pts.double().numpy()
+
+        def once():
+            o = model(pts, cls)
+            T = np.tile(np.eye(4), (b, 1, 1))
+            T[:, :3, :3] = o["R_cp"].double().numpy()
+            refine_poses(T, pts_np, names, model.post_cfg, model.hinge_probe)
+
         with torch.no_grad():
-            model(pts, cls)
+            once()
             t0, k = time.perf_counter(), 0
             while time.perf_counter() - t0 < seconds or k < 2:
-                model(pts, cls)
+                once()
                 k += 1
         dt = (time.perf_counter() - t0) / k
         out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt}

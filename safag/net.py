@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from core.gapart import CLASSES
 
 from .config import SafagConfig
+from .post import PostConfig
 from .geometry import pca_frame, quat_conj, quat_exp, quat_log, quat_mul, quat_to_R
 from .ops import gather, gather_mul_max, knn, surface_max
 
@@ -188,6 +189,10 @@ class SAFAG(nn.Module):
     def __init__(self, cfg: SafagConfig = SafagConfig()):
         super().__init__()
         self.cfg = cfg
+        # geometric post-steps on the predicted pose (safag/post.py), applied by safag.predict_batch and
+        # evaluate.predict_dataset, not by forward(); a checkpoint carries both (checkpoint.py)
+        self.post_cfg = PostConfig()
+        self.hinge_probe = None
         self.backbone = Backbone(cfg)
         H = cfg.head_dim
         self.embed = _mlp(self.backbone.out_dim + N_CLASSES, H, H)

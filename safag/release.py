@@ -44,8 +44,13 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     for split in ("seen", "unseen"):
         data = load_npz(default_test_path(split))
         T, axis = evaluate.predict_dataset(model, data)
-        tables[split] = {"safag": evaluate.score(T, data, axis), "obb_baseline": evaluate.score(evaluate.baseline_dataset(data), data)}
-    card = {"meta": meta, "model": cfg_run["model"], "train": cfg_run["train"], "tables": tables,
+        tables[split] = {"safag": evaluate.score(T, data, axis), "obb_baseline": evaluate.score(evaluate.baseline_dataset(data), data),
+                         "network_only": evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)}
+    from core.config import config_dict
+
+    post = {"config": config_dict(model.post_cfg), "hinge_probe_n_train": (model.hinge_probe or {}).get("n_train"),
+            "hinge_probe_C": (model.hinge_probe or {}).get("C")}
+    card = {"meta": meta, "model": cfg_run["model"], "train": cfg_run["train"], "tables": tables, "post": post,
             "fixed_set": {**FIXED_SET, "n_points": model.cfg.n_points, "rot_err_deg": fm["rot_err_deg"],
                           "trans_err_cm": fm["trans_err_cm"]},
             "size_mb": DEFAULT_CHECKPOINT.stat().st_size / 1e6}
@@ -100,6 +105,9 @@ def render(card: dict) -> str:
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
+        f"- Post-steps (safag/post.py, settings chosen on train_seen by `benchmarks/bench_safag.py --post-grid`): "
+        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} train_seen doors "
+        f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
         "reduced CPU configuration (N = 256, half widths, 3 supports) so that it trains in the session's time on a",
@@ -109,6 +117,8 @@ def render(card: dict) -> str:
     ]
     for split, res in card["tables"].items():
         lines += [format_table(res["safag"], f"SAFAG, {split}"), "", format_table(res["obb_baseline"], f"OBB baseline, {split}"), ""]
+    lines += ["The network alone (no post-steps), mean rotation error: "
+              + ", ".join(f"{split} {res['network_only']['mean']['rot_err_deg']:.2f} deg" for split, res in card["tables"].items()), ""]
     seen, unseen = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
     fs = card["fixed_set"]
     lines += [

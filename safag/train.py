@@ -105,6 +105,9 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     def save_final():
         elapsed = elapsed0 + time.time() - t0
         meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
+        t_fit = time.time()
+        model.hinge_probe = fit_post(data, model.post_cfg)
+        meta["post_fit_s"] = round(time.time() - t_fit, 1)
         save_checkpoint(out / "safag.pt", model, meta=meta)
         return elapsed
 
@@ -144,6 +147,36 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     elapsed = save_final()
     write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
+
+
+def fit_post(data: dict, post_cfg) -> dict | None:
+    """The hinge-side probe (safag/post.py) fitted on the training set's ``post_cfg.hinge_class``
+    samples (all their stored points); None when the set holds fewer than 20 of them."""
+    from core.gapart import get_class
+
+    from .post import fit_hinge_probe
+
+    sel = np.nonzero(data["cls"] == get_class(post_cfg.hinge_class).id - 1)[0]
+    if len(sel) < 20:
+        return None
+    return fit_hinge_probe([data["points"][i] for i in sel], data["T_cp"][sel, :3, :3])
+
+
+def calibrate(checkpoint, data_path, out=None) -> dict:
+    """Give an already trained ``checkpoint`` the post-steps: today's default settings (PostConfig())
+    and the hinge probe fitted on ``data_path`` (its training set); write it (to ``out``, default in
+    place). Returns the probe."""
+    from .checkpoint import load_checkpoint
+    from .post import PostConfig
+
+    model, obj = load_checkpoint(checkpoint)
+    model.post_cfg = PostConfig()
+    model.hinge_probe = fit_post(load_npz(data_path), model.post_cfg)
+    if model.hinge_probe is None:
+        raise ToolkitError(f"{data_path}: fewer than 20 {model.post_cfg.hinge_class} samples to fit the hinge probe on")
+    meta = {**obj.get("meta", {}), "post_fit_data": str(data_path)}
+    save_checkpoint(out or checkpoint, model, meta=meta, train_state=obj.get("train"))
+    return model.hinge_probe
 
 
 def sample_weights(cls: np.ndarray, class_weights) -> np.ndarray | None:

@@ -1,0 +1,191 @@
+"""SAFAG's geometric post-steps (safag/post.py): the robust plane normal, the flatness-weighted
+blend towards it, the hinge-side probe and fix, and their round trip through a checkpoint."""
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from core.errors import ShapeError, ToolkitError
+from core.se3 import geodesic_angle_deg, is_rigid
+from safag.config import SafagConfig
+from safag.post import (PostConfig, blend_toward_normal, fit_hinge_probe, hinge_frame, hinge_side_fix,
+                        plane_normal, refine_poses)
+
+TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
+
+
+def _angle(a, b):
+    return np.degrees(np.arccos(min(1.0, abs(float(a @ b)))))
+
+
+def _disc(R_cp, n=1500, radius=0.1, noise_m=0.0005, seed=0, centre=(0.0, 0.0, 0.6)):
+    """A flat disc of radius ``radius`` in the part's xy plane, posed by R_cp at ``centre``."""
+    rng = np.random.default_rng(seed)
+    r, a = radius * np.sqrt(rng.uniform(size=n)), rng.uniform(0, 2 * np.pi, n)
+    p = np.c_[r * np.cos(a), r * np.sin(a), rng.normal(scale=noise_m, size=n)]
+    return p @ R_cp.T + centre
+
+
+def _facing(seed):
+    """A part rotation whose z points roughly back at a camera at the origin (the part is at +z)."""
+    R = Rotation.from_euler("xyz", np.random.default_rng(seed).uniform(-0.5, 0.5, 3)).as_matrix()
+    return R @ np.diag([1.0, -1.0, -1.0])
+
+
+def test_robust_plane_normal_ignores_edge_outliers():
+    R = _facing(1)
+    p = _disc(R)
+    # mixed depth-edge pixels: 5 % of the points pushed 2-4 cm back along the view ray
+    rng = np.random.default_rng(2)
+    k = rng.choice(len(p), 75, replace=False)
+    p[k] *= 1 + rng.uniform(0.03, 0.07, (75, 1))
+    n_plain, flat = plane_normal(p, robust_iters=0)
+    n_robust, _ = plane_normal(p, robust_iters=2)
+    # 0.5 mm noise over a 10 cm disc: a clean fit is within ~0.05 deg; the outliers tilt the plain fit
+    assert _angle(n_robust, R[:, 2]) < 0.2
+    assert _angle(n_plain, R[:, 2]) > 2 * _angle(n_robust, R[:, 2])
+    # flatness s3/s2 comes from the first (plain) fit: outliers raise it, a clean flat disc is its noise over its radius
+    assert plane_normal(_disc(R))[1] < 0.05 < flat
+    with pytest.raises(ShapeError):
+        plane_normal(p[:, :2])
+
+
+def test_blend_snaps_a_flat_part_and_leaves_a_round_one():
+    R_true = _facing(3)
+    p = _disc(R_true, noise_m=0.0003)
+    off = Rotation.from_rotvec([np.radians(5.0), 0, 0]).as_matrix()
+    R_pred = off @ R_true
+    n, flat = plane_normal(p)
+    R_new = blend_toward_normal(R_pred, n, flat)
+    assert is_rigid(np.r_[np.c_[R_new, np.zeros(3)], [[0, 0, 0, 1]]])
+    # weight ~1 for a flat disc: the z axis lands on the plane normal (5 deg -> < 0.3 deg)
+    assert _angle(R_new[:, 2], R_true[:, 2]) < 0.3
+    # it turns by the smallest rotation: the whole frame moves by about the z-axis error, no more
+    assert geodesic_angle_deg(R_new, R_pred) == pytest.approx(_angle(R_pred[:, 2], R_true[:, 2]), abs=0.3)
+    # a ball (flatness ~1) keeps almost all of the network's axis
+    ball = np.random.default_rng(4).normal(size=(800, 3))
+    ball = 0.05 * ball / np.linalg.norm(ball, axis=1, keepdims=True) + [0, 0, 0.6]
+    nb, fb = plane_normal(ball)
+    assert fb > 0.8
+    R_ball = blend_toward_normal(R_pred, nb, fb)
+    assert geodesic_angle_deg(R_ball, R_pred) < 0.2 * _angle(R_pred[:, 2], nb) + 1e-6
+    # a normal far (> max_angle_deg) from every frame axis: the network's pose is kept
+    far = Rotation.from_rotvec([np.radians(50.0), np.radians(40.0), 0]).as_matrix() @ R_true
+    assert np.allclose(blend_toward_normal(far, n, flat, PostConfig(max_angle_deg=20.0)), far)
+
+
+def test_blend_is_rotation_equivariant():
+    """Step 1 uses no camera cue: rotating the points and the prediction together rotates the result."""
+    R_true = _facing(5)
+    p = _disc(R_true, seed=6)
+    R_pred = Rotation.from_rotvec([0.05, -0.04, 0.02]).as_matrix() @ R_true
+    Q = Rotation.random(random_state=8).as_matrix()
+    a = blend_toward_normal(R_pred, *plane_normal(p))
+    b = blend_toward_normal(Q @ R_pred, *plane_normal(p @ Q.T))
+    assert np.allclose(b, Q @ a, atol=1e-9)
+
+
+def _door_cloud(free_edge_plus_y: bool, seed: int):
+    """A 30 x 60 cm door facing the camera, hinge axis vertical, with fewer points along a band
+    near the free edge (the handle's shadow): the cue the probe has to learn."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform([-0.3, -0.15], [0.3, 0.15], (4000, 2))  # (along the hinge, across)
+    shadow = (q[:, 1] > 0.09) & (q[:, 1] < 0.12)
+    q = q[~shadow | (rng.uniform(size=len(q)) < 0.2)]
+    yaw = rng.uniform(-0.3, 0.3)
+    # part frame: x along the hinge, y across (free edge at +y), z to the camera (-z_c); the free edge
+    # is on the camera's left (x = up) or right (x = down, the frame turned by pi about z)
+    R_cp = Rotation.from_rotvec([0, yaw, 0]).as_matrix() @ np.array([[0.0, -1, 0], [-1, 0, 0], [0, 0, -1]])
+    if not free_edge_plus_y:
+        R_cp = R_cp @ np.diag([-1.0, -1.0, 1.0])
+    p = np.c_[q, rng.normal(scale=0.001, size=len(q))] @ R_cp.T + [0.0, 0.0, 1.0]
+    return p, R_cp
+
+
+def test_hinge_probe_learns_the_side_and_the_fix_flips_only_wrong_poses():
+    train = [_door_cloud(s % 2 == 0, s) for s in range(40)]
+    probe = fit_hinge_probe([p for p, _ in train], np.array([R for _, R in train]))
+    assert probe["n_train"] == 40 and len(probe["w"]) == 33
+    hits = 0
+    for s in range(100, 120):
+        p, R_true = _door_cloud(s % 2 == 0, s)
+        wrong = R_true @ np.diag([-1.0, -1.0, 1.0])  # the hinge on the other edge
+        fixed_wrong, fixed_right = hinge_side_fix(wrong, p, probe), hinge_side_fix(R_true, p, probe)
+        hits += np.allclose(fixed_wrong, R_true) and np.allclose(fixed_right, R_true)
+    # the shadow band is a clean cue in these clouds: every held-out door is told apart
+    assert hits == 20
+    # the frame the probe reads is built from the points and camera-up alone
+    p, R_true = _door_cloud(True, 7)
+    F = hinge_frame(p)
+    assert np.allclose(F.T @ F, np.eye(3), atol=1e-9) and _angle(F[:, 2], R_true[:, 2]) < 1.0
+
+
+def test_refine_poses_applies_each_step_where_it_belongs():
+    p, R_true = _door_cloud(True, 3)
+    probe = fit_hinge_probe(*zip(*[(q, R) for q, R in (_door_cloud(s % 2 == 0, s) for s in range(40))]))
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[:, :3, :3] = R_true @ np.diag([-1.0, -1.0, 1.0])
+    out = refine_poses(T, [p, p], ["hinge_door", "hinge_lid"], PostConfig(normal_blend=False), probe)
+    assert np.allclose(out[0, :3, :3], R_true)    # the door's side is fixed
+    assert np.allclose(out[1], T[1])                              # step 2 is for doors only
+    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(), None)[:, :3, :3][:, :, 2],
+                       refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(), probe)[:, :3, :3][:, :, 2], atol=1e-9)
+    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(normal_blend=False, hinge_side=False), probe), T)
+    assert not np.shares_memory(refine_poses(T, [p, p], ["hinge_lid"] * 2, PostConfig(normal_blend=False)), T)
+    with pytest.raises(ShapeError, match="2 poses, 1 point sets"):
+        refine_poses(T, [p], ["hinge_door"] * 2)
+
+
+def test_checkpoint_carries_the_post_steps(tmp_path):
+    from safag.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+    from safag.net import SAFAG
+
+    torch.manual_seed(0)
+    m = SAFAG(TINY)
+    m.post_cfg = PostConfig(flatness_scale=0.3)
+    m.hinge_probe = {"mu": [0.0] * 33, "sd": [1.0] * 33, "w": [0.5] * 33, "b": 0.1, "n_train": 3, "C": 1.0}
+    save_checkpoint(tmp_path / "m.pt", m)
+    m2, _ = load_checkpoint(tmp_path / "m.pt")
+    assert m2.post_cfg == m.post_cfg and m2.hinge_probe == m.hinge_probe
+    # a checkpoint older than the post-steps: default settings, no probe (step 2 off)
+    obj = read_checkpoint(tmp_path / "m.pt")
+    del obj["post"]
+    torch.save(obj, tmp_path / "old.pt")
+    m3, _ = load_checkpoint(tmp_path / "old.pt")
+    assert m3.post_cfg == PostConfig() and m3.hinge_probe is None
+    obj["post"] = {"config": {"flatness_scal": 1.0}}
+    torch.save(obj, tmp_path / "bad.pt")
+    with pytest.raises(ToolkitError, match="post-step settings"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
+    """`model calibrate` gives a trained checkpoint the default post-steps and a probe fitted on its
+    training set; a set with too few doors is refused naming the file, the checkpoint untouched."""
+    from typer.testing import CliRunner
+
+    from cli import app
+    from core.gapart import get_class
+    from safag.checkpoint import load_checkpoint, save_checkpoint
+    from safag.data import save_npz
+    from safag.net import SAFAG
+
+    torch.manual_seed(0)
+    m = SAFAG(TINY)
+    m.post_cfg = PostConfig(flatness_scale=9.0)
+    save_checkpoint(tmp_path / "m.pt", m)
+    door = get_class("hinge_door").id - 1
+    clouds = [_door_cloud(s % 2 == 0, s) for s in range(24)]
+    pts = np.stack([p[np.random.default_rng(s).choice(len(p), 512, replace=False)] for s, (p, _) in enumerate(clouds)])
+    T = np.tile(np.eye(4), (24, 1, 1))
+    T[:, :3, :3] = [R for _, R in clouds]
+    save_npz(tmp_path / "few.npz", {"points": pts[:10], "T_cp": T[:10], "cls": np.full(10, door)})
+    before = (tmp_path / "m.pt").read_bytes()
+    r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "few.npz")])
+    assert r.exit_code == 1 and "few.npz" in r.output and "fewer than 20" in r.output
+    assert (tmp_path / "m.pt").read_bytes() == before
+    save_npz(tmp_path / "doors.npz", {"points": pts, "T_cp": T, "cls": np.full(24, door)})
+    r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "doors.npz")])
+    assert r.exit_code == 0, r.output
+    m2, _ = load_checkpoint(tmp_path / "m.pt")
+    assert m2.post_cfg == PostConfig() and m2.hinge_probe["n_train"] == 24
