@@ -193,51 +193,22 @@ def _door_modes(R_pred, R_gt) -> dict:
 
 
 def _hinge_features(points):
-    """Per door sample: a 10 x 3 point-density histogram in the frame the points and the camera give
-    (z = least-variance axis towards the camera, x = the in-plane principal axis nearest camera-up,
-    signed up, y = z x x; bins over the points' own extent) + the view direction in it. No truth used."""
+    """Per door sample: safag.post.hinge_features (a 10 x 3 point-density histogram in the frame the
+    points and camera-up give, + the view direction in it; no truth used) -> (X (S, 33), frames (S, 3, 3))."""
     import numpy as np
 
-    X, frames = [], []
-    up = np.array([0.0, -1.0, 0.0])
-    for p in points:
-        p = p.astype(float)
-        c = p.mean(0)
-        _, _, Vt = np.linalg.svd(p - c, full_matrices=False)
-        to_cam = -c / np.linalg.norm(c)
-        z = Vt[2] * np.sign(Vt[2] @ to_cam)
-        x = Vt[0] if abs(Vt[0] @ up) > abs(Vt[1] @ up) else Vt[1]
-        x = x * np.sign(x @ up)
-        F = np.stack([x, np.cross(z, x), z], 1)
-        q = (p - c) @ F
-        qn = 2 * (q - q.min(0)) / (q.max(0) - q.min(0) + 1e-9) - 1
-        h, _, _ = np.histogram2d(np.clip(qn[:, 1], -1, 1 - 1e-9), np.clip(qn[:, 0], -1, 1 - 1e-9), bins=(10, 3),
-                                 range=((-1, 1), (-1, 1)))
-        X.append(np.concatenate([h.ravel() / len(q), to_cam @ F]))
-        frames.append(F)
+    from safag.post import hinge_features
+
+    X, frames = zip(*[hinge_features(p) for p in points])
     return np.array(X), np.array(frames)
 
 
 def _logreg(Xtr, ytr, Xte, C: float = 1.0):
-    """L2 logistic regression (LBFGS, standardised features) -> predicted labels of Xte."""
-    import numpy as np
-    import torch
+    """safag.post.logistic_regression fitted on (Xtr, ytr) -> predicted labels of Xte."""
+    from safag.post import logistic_regression
 
-    mu, sd = Xtr.mean(0), Xtr.std(0) + 1e-9
-    A = torch.tensor((Xtr - mu) / sd)
-    y = torch.tensor(ytr, dtype=torch.float64)
-    w = torch.zeros(A.shape[1] + 1, dtype=torch.float64, requires_grad=True)
-    opt = torch.optim.LBFGS([w], max_iter=500)
-
-    def closure():
-        opt.zero_grad()
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(A @ w[:-1] + w[-1], y) + (w[:-1] ** 2).sum() / (2 * C * len(y))
-        loss.backward()
-        return loss
-
-    opt.step(closure)
-    w = w.detach().numpy()
-    return ((Xte - mu) / sd) @ w[:-1] + w[-1] > 0
+    mu, sd, w, b = logistic_regression(Xtr, ytr == 1, C)
+    return ((Xte - mu) / sd) @ w + b > 0
 
 
 def diagnose(paths) -> tuple:

@@ -115,18 +115,14 @@ def hinge_features(points_c: np.ndarray) -> tuple:
     return np.concatenate([h.ravel() / len(q), to_cam @ F]), F
 
 
-def fit_hinge_probe(points_list, R_cp_true: np.ndarray, C: float = 1.0) -> dict:
-    """L2 logistic regression (LBFGS on standardised features) of "the door's +y (its free edge,
-    CONVENTIONS.md) points along the hinge frame's +y" from ``hinge_features``. C = 1 was the best of
-    0.1 / 1 / 10 in 5-fold cross-validation on train_seen's doors. Returns plain lists (checkpoint)."""
+def logistic_regression(X: np.ndarray, y: np.ndarray, C: float = 1.0) -> tuple:
+    """L2 logistic regression (LBFGS on standardised features): X (S, D), y (S,) bool ->
+    (mu (D,), sd (D,), w (D,), b) with logit = ((x - mu) / sd) @ w + b."""
     import torch
 
-    X, F = zip(*[hinge_features(p) for p in points_list])
-    X, F = np.array(X), np.array(F)
-    y = np.einsum("si,si->s", np.asarray(R_cp_true)[:, :, 1], F[:, :, 1]) > 0
     mu, sd = X.mean(0), X.std(0) + 1e-9
     A = torch.tensor((X - mu) / sd)
-    t = torch.tensor(y, dtype=torch.float64)
+    t = torch.tensor(np.asarray(y, float))
     w = torch.zeros(A.shape[1] + 1, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.LBFGS([w], max_iter=500)
 
@@ -138,7 +134,18 @@ def fit_hinge_probe(points_list, R_cp_true: np.ndarray, C: float = 1.0) -> dict:
 
     opt.step(closure)
     w = w.detach().numpy()
-    return {"mu": mu.tolist(), "sd": sd.tolist(), "w": w[:-1].tolist(), "b": float(w[-1]), "n_train": int(len(y)), "C": C}
+    return mu, sd, w[:-1], float(w[-1])
+
+
+def fit_hinge_probe(points_list, R_cp_true: np.ndarray, C: float = 1.0) -> dict:
+    """``logistic_regression`` of "the door's +y (its free edge, CONVENTIONS.md) points along the hinge
+    frame's +y" from ``hinge_features``. C = 1 was the best of 0.1 / 1 / 10 in 5-fold cross-validation
+    on train_seen's doors. Returns plain lists (checkpoint)."""
+    X, F = zip(*[hinge_features(p) for p in points_list])
+    X, F = np.array(X), np.array(F)
+    y = np.einsum("si,si->s", np.asarray(R_cp_true)[:, :, 1], F[:, :, 1]) > 0
+    mu, sd, w, b = logistic_regression(X, y, C)
+    return {"mu": mu.tolist(), "sd": sd.tolist(), "w": w.tolist(), "b": b, "n_train": int(len(y)), "C": C}
 
 
 def hinge_logit(points_c: np.ndarray, probe: dict) -> tuple:
