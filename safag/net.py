@@ -18,9 +18,9 @@ import torch.nn.functional as F
 from core.gapart import CLASSES
 
 from .config import SafagConfig
-from .post import PostConfig
 from .geometry import pca_frame, quat_conj, quat_exp, quat_log, quat_mul, quat_to_R
 from .ops import gather, gather_mul_max, knn, surface_max
+from .post import PostConfig
 
 N_CLASSES = len(CLASSES)
 SYM_CODE = {"none": 0, "axis": 1, "mirror": 2}

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import ShapeError
+from core.se3 import rot_axis_angle
 
 CAMERA_UP = np.array([0.0, -1.0, 0.0])   # OpenCV camera axes: image-up is -y
-HINGE_BINS = (10, 3)                      # density histogram: 10 bins across the hinge-free edge axis, 3 along
+HINGE_BINS = (10, 3)                      # density histogram: 10 bins along the hinge frame's y (hinge edge to free edge), 3 along its x
 
 
 @dataclass(frozen=True)
@@ -68,12 +69,10 @@ def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(3, 3) rotation taking unit vector ``a`` to unit vector ``b`` about their common normal
     (identity when they are parallel; ``a = -b`` is not handled, callers align signs first)."""
     v = np.cross(a, b)
-    s, c = np.linalg.norm(v), float(a @ b)
+    s = np.linalg.norm(v)
     if s < 1e-12:
         return np.eye(3)
-    k = v / s
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * K + (1 - c) * K @ K
+    return rot_axis_angle(v, np.arctan2(s, float(a @ b)))
 
 
 def blend_toward_normal(R_cp: np.ndarray, normal_c: np.ndarray, flatness: float, cfg: PostConfig = PostConfig()) -> np.ndarray:
