@@ -44,6 +44,8 @@ def _subset(data: dict, per_class: int) -> dict:
 
 
 def main_tables(per_class: int, seconds: float) -> tuple:
+    import numpy as np
+
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import load_checkpoint
@@ -74,6 +76,15 @@ def main_tables(per_class: int, seconds: float) -> tuple:
                     f"{base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
     tp = evaluate.throughput(model, seconds=seconds)
     out["throughput_cpu"] = tp
+    from safag.post import refine_poses
+
+    data = load_npz(default_test_path("seen"))
+    t0 = time.perf_counter()
+    refine_poses(np.tile(np.eye(4), (len(data["cls"]), 1, 1)), data["points"], [CLASS_NAMES[c] for c in data["cls"]],
+                 model.post_cfg, model.hinge_probe)
+    out["post_ms_per_part"] = 1000 * (time.perf_counter() - t0) / len(data["cls"])
+    md.append(f"Post-steps alone: {out['post_ms_per_part']:.2f} ms per part ({data['points'].shape[1]} points, the "
+              f"{len(data['cls'])} test_seen parts).")
     md.append("**Inference throughput, network + post-steps (this CPU, 1 thread per process as trained; no GPU in this session)**\n\n"
               "| batch | samples/s | ms per batch |\n|---|---|---|\n"
               + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} |" for k, v in tp.items()))
