@@ -39,36 +39,22 @@ def _finite(points_c) -> np.ndarray:
     return p
 
 
-def _sample(p: np.ndarray, n_points: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)  # fixed: the same input always gives the same pose
-    return p[rng.choice(len(p), n_points, replace=len(p) < n_points)]
-
-
 def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) -> np.ndarray:
     """Poses T_cp (B, 4, 4) float64 for B segmented parts: points (N_i, 3) in the camera frame, metres
-    (any N_i >= 16: sampled/repeated to the model's n_points), classes by GAPart name or id."""
-    import torch
-
+    (any N_i >= 16: drawn, or repeated, to the model's n_points, up to ``post_cfg.subsets`` disjoint
+    draws, safag/ensemble.py), classes by GAPart name or id. Then the post-steps (safag/post.py)."""
     if len(list_of_points) != len(list_of_classes):
         raise ShapeError(f"{len(list_of_points)} point sets but {len(list_of_classes)} classes")
     if len(list_of_points) == 0:
         return np.zeros((0, 4, 4))
+    from .infer import ensemble_poses
     from .post import refine_poses
 
-    n = model.cfg.n_points
     finite = [_finite(p) for p in list_of_points]
-    pts = np.stack([_sample(p, n, 0) for p in finite])  # same sample whatever the batch
     classes = [get_class(c) for c in list_of_classes]
     cls = np.array([c.id - 1 for c in classes], np.int64)
-    device = next(model.parameters()).device
-    out = np.tile(np.eye(4), (len(pts), 1, 1))
-    model.eval()
-    with torch.no_grad():
-        for s in range(0, len(pts), batch_size):
-            o = model(torch.as_tensor(pts[s:s + batch_size], device=device), torch.as_tensor(cls[s:s + batch_size], device=device))
-            out[s:s + batch_size, :3, :3] = o["R_cp"].double().cpu().numpy()
-            out[s:s + batch_size, :3, 3] = o["t_cp"].double().cpu().numpy()
-    # the post-steps see every finite point, not only the network's sample
+    out, _ = ensemble_poses(model, finite, cls, model.post_cfg.subsets, batch_size)
+    # the post-steps see every finite point, not only the network's samples
     return refine_poses(out, finite, [c.name for c in classes], model.post_cfg, model.hinge_probe)
 
 

@@ -16,29 +16,16 @@ from .baseline import obb_pose
 TABLE_KEYS = ("rot_err_deg", "rot_err_safag_deg", "trans_err_cm", *THRESHOLD_KEYS)
 
 
-def predict_dataset(model, data: dict, batch_size: int = 32, post: bool = True) -> tuple:
+def predict_dataset(model, data: dict, batch_size: int = 32, post: bool = True, subsets: int | None = None) -> tuple:
     """(T_cp (S, 4, 4), learned axis (S, 3) in the part frame, unit) for a dataset dict. ``post``:
-    the model's post-steps (safag/post.py) from all the stored points; False: the network alone."""
-    import torch
-
+    the model's inference steps (its ``post_cfg``: the point-subset ensemble, safag/ensemble.py, and
+    the post-steps, safag/post.py, from all the stored points); False: the network alone on one fixed
+    draw of each sample. ``subsets`` overrides the ensemble's size."""
+    from .infer import ensemble_poses
     from .post import refine_poses
 
-    pts = data["points"]
-    n = model.cfg.n_points
-    if pts.shape[1] != n:  # the stored samples hold more points: a fixed subset
-        sel = np.random.default_rng(0).choice(pts.shape[1], n, replace=pts.shape[1] < n)
-        pts = pts[:, sel]
-    T = np.tile(np.eye(4), (len(pts), 1, 1))
-    axis = np.zeros((len(pts), 3))
-    model.eval()
-    with torch.no_grad():
-        for s in range(0, len(pts), batch_size):
-            o = model(torch.as_tensor(pts[s:s + batch_size], dtype=torch.float32),
-                      torch.as_tensor(data["cls"][s:s + batch_size], dtype=torch.int64))
-            T[s:s + batch_size, :3, :3] = o["R_cp"].double().numpy()
-            T[s:s + batch_size, :3, 3] = o["t_cp"].double().numpy()
-            a = o["axis_pi"].double().numpy()
-            axis[s:s + batch_size] = a / np.linalg.norm(a, axis=1, keepdims=True)
+    m = subsets if subsets is not None else (model.post_cfg.subsets if post else 1)
+    T, axis = ensemble_poses(model, data["points"], data["cls"], m, batch_size)
     if post:
         T = refine_poses(T, data["points"], [CLASS_NAMES[c] for c in data["cls"]], model.post_cfg, model.hinge_probe)
     return T, axis
@@ -71,35 +58,24 @@ def score(T_pred: np.ndarray, data: dict, axis=None) -> dict:
 
 
 def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds: float = 3.0) -> dict:
-    """Inference samples per second at each batch size (random part-sized clouds, warm start), the
-    network and its post-steps (safag/post.py) together."""
-    import torch
+    """Parts per second at each batch size through ``safag.predict_batch`` (the ensemble's draws, the
+    network, the post-steps), on random part-sized clouds of ``n_points`` (default: enough for the
+    model's full ensemble, ``cfg.n_points * post_cfg.subsets``), warm start."""
+    from . import predict_batch
 
-    from .post import refine_poses
-
-    n = n_points or model.cfg.n_points
+    n = n_points or model.cfg.n_points * model.post_cfg.subsets
     out = {}
-    model.eval()
     rng = np.random.default_rng(0)
     for b in batch_sizes:
-        pts = torch.as_tensor(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6], dtype=torch.float32)
-        cls = torch.as_tensor(rng.integers(0, len(CLASSES), b))
-        names, pts_np = [CLASS_NAMES[c] for c in cls.tolist()], pts.double().numpy()
-
-        def once():
-            o = model(pts, cls)
-            T = np.tile(np.eye(4), (b, 1, 1))
-            T[:, :3, :3] = o["R_cp"].double().numpy()
-            refine_poses(T, pts_np, names, model.post_cfg, model.hinge_probe)
-
-        with torch.no_grad():
-            once()
-            t0, k = time.perf_counter(), 0
-            while time.perf_counter() - t0 < seconds or k < 2:
-                once()
-                k += 1
+        pts = list(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6])
+        names = [CLASS_NAMES[c] for c in rng.integers(0, len(CLASSES), b)]
+        predict_batch(model, pts, names, batch_size=max(b, 1) * model.post_cfg.subsets)
+        t0, k = time.perf_counter(), 0
+        while time.perf_counter() - t0 < seconds or k < 2:
+            predict_batch(model, pts, names, batch_size=max(b, 1) * model.post_cfg.subsets)
+            k += 1
         dt = (time.perf_counter() - t0) / k
-        out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt}
+        out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt, "points_per_part": n}
     return out
 
 
