@@ -2,8 +2,10 @@
 only ``n_points`` of them).
 
 1. **Surface-normal blend.** A flat part's visible face gives its normal to a fraction of a degree
-   (a robust plane fit of every point), finer than the rotation head resolves (docs/model.md: the
-   best of the 64 candidates is 2-5 deg off on lids whose plane normal is 0.5 deg off). The frame
+   (a robust plane fit of every point, each weighted by the surface area its pixel covers so that
+   the camera's perspective sampling does not tilt the fit), finer than the rotation head resolves
+   (docs/model.md: the best of the 64 candidates is 2-5 deg off on lids whose plane normal is 0.5 deg
+   off). The frame
    axis of ``R_cp`` nearest that normal is turned towards it by a weight that falls with the cloud's
    non-flatness ``f = s3 / s2`` (its third over its second singular value):
    ``w = 1 / (1 + (f / flatness_scale) ** flatness_power)``; the other two axes turn with it (the
@@ -15,7 +17,16 @@ only ``n_points`` of them).
    pose turns by pi about its z (the door's normal), which moves the hinge to the other edge.
    The probe is fitted on the training set (``fit_hinge_probe``) and stored in the checkpoint.
 
-Settings were chosen on train_seen only (``benchmarks/bench_safag.py --post-grid``).
+3. **Drawer front.** A drawer's cloud holds its front and, when it is open, its tray, so the whole
+   cloud is not flat and step 1 barely moves it. The front is its largest plane: a RANSAC plane's
+   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 86 of 100 train_seen drawers
+   (median 0.1 deg); in most of the others it is the tray's floor or the top. Where that plane holds at least ``front_min_inliers`` of the
+   points and is more than ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's
+   floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
+   it), by the smallest rotation.
+
+``PostConfig`` also holds the point-subset ensemble's size (safag/ensemble.py), which runs before
+these steps. Settings were chosen on train_seen only (``benchmarks/bench_safag.py --post-grid``).
 All functions are pure; rotations are (3, 3) float64, points (N, 3) camera-frame metres.
 """
 from __future__ import annotations
@@ -24,44 +35,100 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.errors import ShapeError
+from core.errors import ShapeError, ToolkitError
 from core.se3 import rot_axis_angle
 
 CAMERA_UP = np.array([0.0, -1.0, 0.0])   # OpenCV camera axes: image-up is -y
 HINGE_BINS = (10, 3)                      # density histogram: 10 bins along the hinge frame's y (hinge edge to free edge), 3 along its x
 
 
+NORMAL_WEIGHTINGS = ("area", "none")
+
+
 @dataclass(frozen=True)
 class PostConfig:
-    """Post-step settings (saved in the checkpoint; defaults chosen on train_seen, --post-grid)."""
+    """Inference settings after training (saved in the checkpoint; defaults chosen on train_seen, --post-grid)."""
+    subsets: int = 4                 # point-subset ensemble (safag/ensemble.py): the network on up to this many disjoint draws
     normal_blend: bool = True        # step 1 on/off
     flatness_scale: float = 0.6      # f at which the plane normal gets half the weight
     flatness_power: float = 2.0      # how fast the weight falls with f
     max_angle_deg: float = 30.0      # normals further than this from every frame axis are ignored
     robust_iters: int = 2            # plane refits without the points > robust_k * MAD off the plane
     robust_k: float = 2.5
+    normal_weighting: str = "area"   # "area": each point weighted by its pixel's surface area (pixel_area_weights); "none": plain
+    normal_k: int = 16               # neighbours of the local normals the area weights use
+    min_incidence_cos: float = 0.2   # the incidence cosine is clipped here (grazing pixels would get unbounded weight)
     hinge_side: bool = True          # step 2 on/off (needs a fitted probe in the checkpoint)
     hinge_class: str = "hinge_door"  # the class step 2 applies to
+    front_snap: bool = True          # step 3 on/off
+    front_class: str = "slider_drawer"  # the class step 3 applies to (its x is its front's normal, CONVENTIONS.md)
+    front_ransac_m: float = 0.004    # RANSAC inlier distance (about twice the L515's depth noise at 0.5 m)
+    front_iterations: int = 500      # RANSAC iterations
+    front_min_inliers: float = 0.3   # the plane must hold this share of the points
+    front_guard_deg: float = 30.0    # and lie further than this from the pose's z
+
+    def __post_init__(self):
+        if not isinstance(self.subsets, int) or self.subsets < 1:
+            raise ToolkitError(f"subsets must be an integer >= 1, got {self.subsets!r}")
+        if self.normal_weighting not in NORMAL_WEIGHTINGS:
+            raise ToolkitError(f"normal_weighting must be one of {NORMAL_WEIGHTINGS}, got {self.normal_weighting!r}")
 
 
-def plane_normal(points_c: np.ndarray, robust_iters: int = 2, robust_k: float = 2.5) -> tuple:
-    """(unit normal (3,), flatness s3/s2) of a robust least-squares plane through (N, 3) points.
-    The normal's sign is arbitrary (callers align it)."""
+def _as_points(points_c) -> np.ndarray:
     p = np.asarray(points_c, float)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
         raise ShapeError(f"points must be (N >= 3, 3), got {p.shape}")
-    c = p.mean(0)
-    _, s, vt = np.linalg.svd(p - c, full_matrices=False)
-    n, flatness = vt[2], float(s[2] / max(s[1], 1e-12))
+    return p
+
+
+def pixel_area_weights(points_c: np.ndarray, k: int = 16, min_incidence_cos: float = 0.2) -> np.ndarray:
+    """(N,) surface area each point's pixel covers, up to one factor per cloud, for (N, 3) camera-frame
+    points sampled uniformly from a depth image's pixels.
+
+    A pixel at off-axis angle a sees solid angle ~ cos(a)^3 / f^2; a surface at range r = z / cos(a)
+    met at incidence angle i fills it with area r^2 cos(a)^3 / (f^2 cos(i)) = z^2 cos(a) / (f^2 cos(i)).
+    Pixel sampling therefore over-represents the near and the face-on parts of a surface (a dome lid's
+    side towards the camera); weighting by this area makes a fit see the surface evenly. cos(i) comes
+    from each point's local normal (PCA of its ``k`` nearest neighbours), clipped at
+    ``min_incidence_cos``."""
+    from scipy.spatial import cKDTree
+
+    p = _as_points(points_c)
+    _, nb = cKDTree(p).query(p, min(k, len(p)))
+    q = p[nb] - p[nb].mean(1, keepdims=True)
+    normals = np.linalg.eigh(np.einsum("nki,nkj->nij", q, q))[1][:, :, 0]
+    ray = p / np.linalg.norm(p, axis=1, keepdims=True)
+    cos_incidence = np.abs(np.einsum("ni,ni->n", normals, ray)).clip(min_incidence_cos, 1.0)
+    return p[:, 2] ** 2 * ray[:, 2] / cos_incidence
+
+
+def plane_normal(points_c: np.ndarray, robust_iters: int = 2, robust_k: float = 2.5, weights: np.ndarray | None = None) -> tuple:
+    """(unit normal (3,), flatness s3/s2) of a robust (weighted) least-squares plane through (N, 3)
+    points, ``weights`` (N,) >= 0 or None for equal. The normal's sign is arbitrary (callers align it).
+    The flatness comes from the first, unweighted fit: it describes the cloud's shape."""
+    p = _as_points(points_c)
+    w = np.ones(len(p)) if weights is None else np.asarray(weights, float)
+    if w.shape != (len(p),):
+        raise ShapeError(f"weights must be ({len(p)},), got {w.shape}")
+    s = np.linalg.svd(p - p.mean(0), compute_uv=False)
+    flatness = float(s[2] / max(s[1], 1e-12))
+
+    def fit(keep):
+        wk = w * keep
+        c = (wk[:, None] * p).sum(0) / wk.sum()
+        return c, np.linalg.eigh(((p - c) * wk[:, None]).T @ (p - c))[1][:, 0]
+
+    keep = np.ones(len(p))
+    c, n = fit(keep)
     for _ in range(robust_iters):
         r = (p - c) @ n
         med = np.median(r)
         mad = 1.4826 * np.median(np.abs(r - med)) + 1e-12
-        q = p[np.abs(r - med) < robust_k * mad]
-        if len(q) < 3:
+        new = (np.abs(r - med) < robust_k * mad).astype(float)
+        if np.count_nonzero(new * w) < 3:
             break
-        c = q.mean(0)
-        n = np.linalg.svd(q - c, full_matrices=False)[2][2]
+        keep = new
+        c, n = fit(keep)
     return n, flatness
 
 
@@ -161,8 +228,34 @@ def hinge_side_fix(R_cp: np.ndarray, points_c: np.ndarray, probe: dict) -> np.nd
     return R_cp
 
 
+def dominant_plane(points_c: np.ndarray, distance_m: float = 0.004, iterations: int = 500, seed: int = 0) -> tuple:
+    """(unit normal (3,) signed towards the camera at the origin, share of the points within
+    ``distance_m`` of it) of the largest plane RANSAC (Open3D) finds in (N, 3) points; seeded, so
+    the same input gives the same plane."""
+    import open3d as o3d
+
+    p = _as_points(points_c)
+    o3d.utility.random.seed(seed)
+    plane, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).segment_plane(distance_m, 3, iterations)
+    n = np.asarray(plane[:3], float)
+    n /= np.linalg.norm(n)
+    return (n if n @ p.mean(0) < 0 else -n), len(inliers) / len(p)
+
+
+def front_snap(R_cp: np.ndarray, normal_c: np.ndarray, inlier_share: float, cfg: PostConfig = PostConfig()) -> np.ndarray:
+    """Step 3: ``R_cp`` with its x turned onto the front's ``normal_c`` (camera-facing) by the smallest
+    rotation, where the plane is big enough and not near the pose's z; else ``R_cp``."""
+    if inlier_share < cfg.front_min_inliers:
+        return R_cp
+    if np.degrees(np.arccos(min(1.0, abs(float(normal_c @ R_cp[:, 2]))))) <= cfg.front_guard_deg:
+        return R_cp
+    if R_cp[:, 0] @ normal_c < -0.999:  # x points straight into the cabinet: no unique smallest rotation
+        return R_cp
+    return smallest_rotation(R_cp[:, 0], normal_c) @ R_cp
+
+
 def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = PostConfig(), hinge_probe: dict | None = None) -> np.ndarray:
-    """Both steps on (B, 4, 4) poses of B parts (``points_list[i]`` (N_i, 3), ``class_names[i]``); a copy."""
+    """The three steps on (B, 4, 4) poses of B parts (``points_list[i]`` (N_i, 3), ``class_names[i]``); a copy."""
     T = np.array(T_cp, float, copy=True)
     if len(T) != len(points_list) or len(T) != len(class_names):
         raise ShapeError(f"{len(T)} poses, {len(points_list)} point sets, {len(class_names)} classes")
@@ -171,6 +264,10 @@ def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = P
         if cfg.hinge_side and hinge_probe is not None and name == cfg.hinge_class:
             T[i, :3, :3] = hinge_side_fix(T[i, :3, :3], p, hinge_probe)
         if cfg.normal_blend:
-            n, f = plane_normal(p, cfg.robust_iters, cfg.robust_k)
+            w = pixel_area_weights(p, cfg.normal_k, cfg.min_incidence_cos) if cfg.normal_weighting == "area" else None
+            n, f = plane_normal(p, cfg.robust_iters, cfg.robust_k, w)
             T[i, :3, :3] = blend_toward_normal(T[i, :3, :3], n, f, cfg)
+        if cfg.front_snap and name == cfg.front_class:
+            n, share = dominant_plane(p, cfg.front_ransac_m, cfg.front_iterations)
+            T[i, :3, :3] = front_snap(T[i, :3, :3], n, share, cfg)
     return T

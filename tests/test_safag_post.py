@@ -1,5 +1,6 @@
-"""SAFAG's geometric post-steps (safag/post.py): the robust plane normal, the flatness-weighted
-blend towards it, the hinge-side probe and fix, and their round trip through a checkpoint."""
+"""SAFAG's geometric post-steps (safag/post.py): the pixel-area weights and the robust plane normal,
+the flatness-weighted blend towards it, the hinge-side probe and fix, the drawer front snap, and
+their round trip through a checkpoint."""
 import numpy as np
 import pytest
 import torch
@@ -8,8 +9,8 @@ from scipy.spatial.transform import Rotation
 from core.errors import ShapeError, ToolkitError
 from core.se3 import geodesic_angle_deg, is_rigid
 from safag.config import SafagConfig
-from safag.post import (PostConfig, blend_toward_normal, fit_hinge_probe, hinge_frame, hinge_side_fix,
-                        plane_normal, refine_poses)
+from safag.post import (PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_frame,
+                        hinge_side_fix, pixel_area_weights, plane_normal, refine_poses)
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
 
@@ -48,6 +49,71 @@ def test_robust_plane_normal_ignores_edge_outliers():
     assert plane_normal(_disc(R))[1] < 0.05 < flat
     with pytest.raises(ShapeError):
         plane_normal(p[:, :2])
+
+
+F_PX = 600.0  # focal length of the pixel grids below
+
+
+def _pixel_rays(half_px=200):
+    """Unit rays (P, 3) of a (2 half_px + 1)^2 pinhole pixel grid, focal F_PX, principal point at the centre."""
+    u, v = np.meshgrid(np.arange(-half_px, half_px + 1), np.arange(-half_px, half_px + 1))
+    d = np.c_[u.ravel() / F_PX, v.ravel() / F_PX, np.ones(u.size)]
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _dome_pixels(tilt_deg, radius=0.1, height=0.03, dist=0.5, n=1024, noise_m=0.001, seed=0):
+    """(n, 3) points of a spherical-cap lid (a dome) hit by the pixel grid's rays, sampled uniformly from
+    those pixels as the data's rendering does, and the lid's axis: the apex at ``dist`` on the optical
+    axis, the axis ``tilt_deg`` away from the view direction."""
+    R = (radius ** 2 + height ** 2) / (2 * height)
+    axis = Rotation.from_rotvec([np.radians(tilt_deg), 0, 0]).apply([0.0, 0.0, -1.0])
+    centre = np.array([0.0, 0.0, dist]) - R * axis
+    d = _pixel_rays()
+    b = d @ centre
+    disc = b * b - (centre @ centre - R * R)
+    hit = disc > 0
+    p = d[hit] * (b[hit] - np.sqrt(disc[hit]))[:, None]
+    p = p[(p - centre) @ axis > R - height]
+    rng = np.random.default_rng(seed)
+    p = p[rng.choice(len(p), n, replace=False)]
+    p[:, 2] += rng.normal(scale=noise_m, size=n)
+    return p, axis
+
+
+def test_pixel_area_weights_integrate_to_the_surface_area():
+    """Summed over every pixel a tilted square fills, weight / f^2 is the square's area."""
+    side, tilt = 0.2, np.radians(50.0)
+    n = np.array([0.0, np.sin(tilt), -np.cos(tilt)])          # the square's normal, 50 deg off the view
+    e1, e2 = np.array([1.0, 0, 0]), np.cross(n, [1.0, 0, 0])
+    c = np.array([0.0, 0.0, 0.6])
+    d = _pixel_rays(half_px=300)
+    p = d * ((c @ n) / (d @ n))[:, None]
+    inside = (np.abs((p - c) @ e1) < side / 2) & (np.abs((p - c) @ e2) < side / 2)
+    w = pixel_area_weights(p[inside])
+    # the edge pixels make the count +-1 px of perimeter: about 1 %
+    assert w.sum() / F_PX ** 2 == pytest.approx(side ** 2, rel=0.02)
+    # near pixels cover less area than far ones: ~z^2, the square spans about 0.52-0.68 m in depth
+    z = p[inside][:, 2]
+    near, far = z < np.quantile(z, 0.1), z > np.quantile(z, 0.9)
+    assert w[far].mean() > 1.4 * w[near].mean()
+
+
+def test_area_weights_remove_the_perspective_tilt_of_a_dome():
+    """Pixel sampling over-represents a dome's side facing the camera, which tilts a plain plane fit
+    towards the view; the area-weighted fit finds the lid's axis."""
+    p, axis = _dome_pixels(tilt_deg=40.0)
+    plain = _angle(plane_normal(p)[0], axis)
+    weighted = _angle(plane_normal(p, weights=pixel_area_weights(p))[0], axis)
+    # measured 2.55 deg plain against 0.37 weighted (1 mm depth noise); the rest is the pixel grid's sampling
+    assert plain > 2.0
+    assert weighted < 0.6
+    # face-on there is no bias to remove: both fits agree with the axis
+    p0, axis0 = _dome_pixels(tilt_deg=0.0)
+    assert _angle(plane_normal(p0, weights=pixel_area_weights(p0))[0], axis0) < 0.3
+    with pytest.raises(ShapeError):
+        plane_normal(p, weights=np.ones(5))
+    with pytest.raises(ToolkitError):
+        PostConfig(normal_weighting="bogus")
 
 
 def test_blend_snaps_a_flat_part_and_leaves_a_round_one():
@@ -189,3 +255,40 @@ def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
     assert r.exit_code == 0, r.output
     m2, _ = load_checkpoint(tmp_path / "m.pt")
     assert m2.post_cfg == PostConfig() and m2.hinge_probe["n_train"] == 24
+
+
+def _drawer(R_cp, floor_share, seed=0, n=2000):
+    """A drawer 0.6 m in front of the camera: its front (0.30 x 0.12 m, normal = the part's x) and an
+    open tray's floor behind it (normal = the part's z), ``floor_share`` of the points on the floor."""
+    rng = np.random.default_rng(seed)
+    nf = int(n * floor_share)
+    front = np.c_[np.zeros(n - nf), rng.uniform(-0.15, 0.15, n - nf), rng.uniform(-0.06, 0.06, n - nf)]
+    floor = np.c_[rng.uniform(-0.25, -0.02, nf), rng.uniform(-0.14, 0.14, nf), np.full(nf, -0.05)]
+    p = np.r_[front, floor] + rng.normal(scale=0.001, size=(n, 3))
+    return p @ R_cp.T + [0.0, 0.05, 0.6]
+
+
+def test_front_snap_turns_a_drawer_onto_its_front_and_skips_the_floor():
+    # part x (pull) towards the camera, z up (camera -y), seen a little from above and the side
+    R_true = Rotation.from_euler("xy", [-20.0, 15.0], degrees=True).as_matrix() @ np.array([[0.0, 1, 0], [0, 0, -1], [-1, 0, 0]])
+    yaw = Rotation.from_rotvec(R_true[:, 2] * np.radians(25.0)).as_matrix()  # the network's error: 25 deg about z
+    R_pred = yaw @ R_true
+    p = _drawer(R_true, floor_share=0.3)
+    n, share = dominant_plane(p)
+    assert _angle(n, R_true[:, 0]) < 0.5 and n @ R_true[:, 0] > 0 and share > 0.6
+    R_new = front_snap(R_pred, n, share)
+    # x lands on the front's normal; the turn is about z, which stays where it was
+    assert geodesic_angle_deg(R_new, R_true) < 0.5
+    # the same through refine_poses, for the drawer class only
+    T = np.stack([np.eye(4)] * 2)
+    T[:, :3, :3] = R_pred
+    out = refine_poses(T, [p, p], ["slider_drawer", "hinge_knob"], PostConfig(normal_blend=False))
+    assert geodesic_angle_deg(out[0, :3, :3], R_true) < 0.5
+    assert np.allclose(out[1], T[1])
+    # a mostly-floor cloud: RANSAC finds the floor, whose normal is the pose's z, and the step stays out
+    q = _drawer(R_true, floor_share=0.75, seed=1)
+    n2, share2 = dominant_plane(q)
+    assert _angle(n2, R_true[:, 2]) < 1.0
+    assert np.allclose(front_snap(R_pred, n2, share2), R_pred)
+    # too small a plane: left alone
+    assert np.allclose(front_snap(R_pred, n, 0.1), R_pred)
