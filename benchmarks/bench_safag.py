@@ -44,6 +44,8 @@ def _subset(data: dict, per_class: int) -> dict:
 
 
 def main_tables(per_class: int, seconds: float) -> tuple:
+    from dataclasses import replace
+
     import numpy as np
 
     from core.gapart import CLASS_NAMES
@@ -59,23 +61,33 @@ def main_tables(per_class: int, seconds: float) -> tuple:
         T, axis = evaluate.predict_dataset(model, data)
         res = evaluate.score(T, data, axis)
         net = evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)
+        ens = evaluate.score(evaluate.predict_dataset(model, data, post=False, subsets=model.post_cfg.subsets)[0], data)
         base = evaluate.score(evaluate.baseline_dataset(data), data)
-        out[split] = {"safag": res, "safag_network_only": net, "obb_baseline": base, "predict_s": time.perf_counter() - t0}
-        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint, with its post-steps), {split} split"))
+        out[split] = {"safag": res, "safag_network_only": net, "safag_ensemble_only": ens, "obb_baseline": base,
+                      "predict_s": time.perf_counter() - t0}
+        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint, with its inference steps), {split} split"))
         md.append(evaluate.format_table(base, f"OBB baseline (class rules), {split} split, same samples"))
         beats = [c for c in res["per_class"] if res["per_class"][c]["rot_err_deg"] < base["per_class"][c]["rot_err_deg"]]
         losers = [c for c in CLASS_NAMES if c in res["per_class"] and c not in beats]
         md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes"
                   + (f" ({', '.join(losers)} not)." if losers else "."))
-        md.append(f"**Rotation error (deg), {split}: the network alone, with the post-steps (safag/post.py), the baseline**\n\n"
-                  "| class | network | + post-steps | OBB | margin over OBB |\n|---|---|---|---|---|\n"
-                  + "\n".join(f"| {c} | {net['per_class'][c]['rot_err_deg']:.2f} | {res['per_class'][c]['rot_err_deg']:.2f} | "
-                               f"{base['per_class'][c]['rot_err_deg']:.2f} | {base['per_class'][c]['rot_err_deg'] - res['per_class'][c]['rot_err_deg']:+.2f} |"
+        md.append(f"**Rotation error (deg), {split}: the network alone (one draw of {model.cfg.n_points} points), with the "
+                  f"{model.post_cfg.subsets}-draw ensemble (safag/ensemble.py), then with the post-steps (safag/post.py): "
+                  "the bundled model; and the baseline**\n\n"
+                  "| class | network | + ensemble | + post-steps | OBB | margin over OBB |\n|---|---|---|---|---|---|\n"
+                  + "\n".join(f"| {c} | {net['per_class'][c]['rot_err_deg']:.2f} | {ens['per_class'][c]['rot_err_deg']:.2f} | "
+                               f"{res['per_class'][c]['rot_err_deg']:.2f} | {base['per_class'][c]['rot_err_deg']:.2f} | "
+                               f"{base['per_class'][c]['rot_err_deg'] - res['per_class'][c]['rot_err_deg']:+.2f} |"
                                for c in res["per_class"])
-                  + f"\n| **mean** | {net['mean']['rot_err_deg']:.2f} | {res['mean']['rot_err_deg']:.2f} | {base['mean']['rot_err_deg']:.2f} | "
-                    f"{base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
+                  + f"\n| **mean** | {net['mean']['rot_err_deg']:.2f} | {ens['mean']['rot_err_deg']:.2f} | {res['mean']['rot_err_deg']:.2f} | "
+                    f"{base['mean']['rot_err_deg']:.2f} | {base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
     tp = evaluate.throughput(model, seconds=seconds)
     out["throughput_cpu"] = tp
+    full_cfg = model.post_cfg
+    model.post_cfg = replace(full_cfg, subsets=1)  # what a user who needs speed gives up
+    tp1 = evaluate.throughput(model, n_points=full_cfg.subsets * model.cfg.n_points, seconds=seconds)
+    model.post_cfg = full_cfg
+    out["throughput_cpu_one_draw"] = tp1
     from safag.post import refine_poses
 
     data = load_npz(default_test_path("seen"))
@@ -85,9 +97,12 @@ def main_tables(per_class: int, seconds: float) -> tuple:
     out["post_ms_per_part"] = 1000 * (time.perf_counter() - t0) / len(data["cls"])
     md.append(f"Post-steps alone: {out['post_ms_per_part']:.2f} ms per part ({data['points'].shape[1]} points, the "
               f"{len(data['cls'])} test_seen parts).")
-    md.append("**Inference throughput, network + post-steps (this CPU, 1 thread per process as trained; no GPU in this session)**\n\n"
-              "| batch | samples/s | ms per batch |\n|---|---|---|\n"
-              + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} |" for k, v in tp.items()))
+    md.append(f"**Inference throughput, `safag.predict_batch` on parts of {tp['batch_1']['points_per_part']} points (this CPU, "
+              "1 thread per process as trained; no GPU in this session)**: the bundled settings "
+              f"({full_cfg.subsets}-draw ensemble + post-steps), and with one draw (`subsets = 1`)\n\n"
+              "| batch | parts/s | ms per batch | parts/s, one draw | ms per batch, one draw |\n|---|---|---|---|---|\n"
+              + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} | "
+                           f"{tp1[k]['samples_per_s']:.1f} | {tp1[k]['ms_per_batch']:.1f} |" for k, v in tp.items()))
     return "\n\n".join(md), out
 
 
@@ -378,53 +393,169 @@ def diagnose(paths) -> tuple:
     return "\n\n".join(md), out
 
 
-POST_GRID = {"flatness_scale": (0.15, 0.25, 0.4, 0.6, float("inf")), "flatness_power": (1.0, 2.0), "max_angle_deg": (30.0, 45.0, 60.0)}
+POST_GRID = {"normal_weighting": ("area", "none"), "flatness_scale": (0.15, 0.25, 0.4, 0.6, float("inf")),
+             "flatness_power": (1.0, 2.0), "max_angle_deg": (30.0, 45.0, 60.0)}
+
+
+def _class_balanced_diff(err_a, err_b, cls) -> tuple:
+    """(mean over classes of the per-class mean of err_a - err_b, its standard error) for paired
+    per-sample errors (S,) of two settings on the same samples of class indices ``cls`` (S,)."""
+    import numpy as np
+
+    d = np.asarray(err_a) - np.asarray(err_b)
+    ks = np.unique(cls)
+    means = [d[cls == k].mean() for k in ks]
+    var = [d[cls == k].var(ddof=1) / np.count_nonzero(cls == k) for k in ks]
+    return float(np.mean(means)), float(np.sqrt(np.sum(var)) / len(ks))
+
+
+FRONT_GRID = {"front_guard_deg": (30.0, 45.0, 60.0), "front_min_inliers": (0.3, 0.5, 0.7)}
+SUBSETS_GRID = (1, 3, 4)  # a stored sample of 1024 points holds 4 disjoint draws of 256; a medoid of 2 is the first
+
+
+def _rot_errors(T, data) -> list:
+    from core.gapart import CLASSES
+    from core.pose_errors import pose_errors
+
+    return [pose_errors(T[i], data["T_cp"][i], CLASSES[c])["rot_err_deg"] for i, c in enumerate(data["cls"])]
 
 
 def post_grid(per_class_train: int = 250) -> tuple:
-    """How the post-steps' settings (safag/post.py) were chosen: every grid point of the normal blend
-    scored on train_seen (the choice: the lowest mean over the 9 classes, among finite flatness
-    scales, since a weight that ignores flatness trusts a plane fit on curved parts), with the test
-    splits shown beside, and the hinge probe's C by 5-fold cross-validation on train_seen's doors."""
+    """How the inference settings (safag/post.py PostConfig) were chosen, all on train_seen, with the
+    test splits shown beside (not used):
+
+    1. The ensemble size ``subsets`` (safag/ensemble.py): the lowest train mean of SUBSETS_GRID (its
+       paired, class-balanced difference to the others and that difference's standard error shown).
+    2. On those poses, every grid point of the normal blend. Per normal weighting: the lowest train
+       mean over the 9 classes among finite flatness scales (a weight that ignores flatness trusts
+       a plane fit on curved parts). Between the two weightings: the lower train mean, unless they
+       differ by less than two standard errors of the paired difference; such a tie goes to "area",
+       the fit that pixel sampling does not bias (safag.post.pixel_area_weights).
+    3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID): the lowest train
+       mean of the drawers, on the chosen blend's poses.
+    4. The hinge probe's C by 5-fold cross-validation on train_seen's doors."""
     import itertools
     from dataclasses import replace
 
     import numpy as np
 
     from core.gapart import CLASS_NAMES
-    from safag import evaluate
     from safag.checkpoint import load_checkpoint
     from safag.data import DATA_DIR, default_test_path, load_npz
-    from safag.post import PostConfig, fit_hinge_probe, hinge_logit, refine_poses
+    from safag.ensemble import disjoint_samples, medoid_pose
+    from safag.infer import network_poses
+    from safag.post import (PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_logit,
+                            pixel_area_weights, plane_normal)
+    from safag import evaluate
 
     model, _ = load_checkpoint()
     sets = {"train_seen": _subset(load_npz(DATA_DIR / "train_seen.npz"), per_class_train),
             "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen"))}
-    raw = {k: evaluate.predict_dataset(model, d, post=False)[0] for k, d in sets.items()}
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
+    # the network on the largest ensemble's draws once; a smaller ensemble is a prefix of them
+    kmax, n = max(SUBSETS_GRID), model.cfg.n_points
+    draws = {}
+    for k, d in sets.items():
+        dr = np.stack([disjoint_samples(p, n, kmax) for p in d["points"]], 1)  # (kmax, S, n, 3)
+        T, _ = network_poses(model, dr.reshape(-1, n, 3), np.tile(d["cls"], len(dr)))
+        draws[k] = T.reshape(len(dr), -1, 4, 4)
+    ens = {m: {k: np.stack([medoid_pose(draws[k][:m, i], names[k][i])[0] for i in range(len(names[k]))])
+               for k in sets} for m in SUBSETS_GRID}
+    tr = sets["train_seen"]
+    ens_err = {m: _rot_errors(ens[m]["train_seen"], tr) for m in SUBSETS_GRID}
+    ens_score = {m: {k: evaluate.score(ens[m][k], d)["mean"]["rot_err_deg"] for k, d in sets.items()} for m in SUBSETS_GRID}
+    m_best = min(SUBSETS_GRID, key=lambda m: ens_score[m]["train_seen"])
+    ens_diff = {m: _class_balanced_diff(ens_err[m], ens_err[m_best], tr["cls"]) for m in SUBSETS_GRID}
+    subsets = m_best
+    raw = ens[subsets]
+    out = {"subsets": {str(m): {**ens_score[m], "train_minus_best_deg": ens_diff[m][0], "standard_error_deg": ens_diff[m][1]}
+                       for m in SUBSETS_GRID}, "chosen_subsets": subsets}
+    ens_rows = [f"| {m} | {ens_score[m]['train_seen']:.2f}{' **chosen**' if m == subsets else ''} | "
+                f"{ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | {ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} |"
+                for m in SUBSETS_GRID]
+    base_cfg = replace(PostConfig(), subsets=subsets)
+    # the plane fits do not depend on the blend's settings: once per sample and weighting
+    fits = {}
+    for wname in POST_GRID["normal_weighting"]:
+        for k, d in sets.items():
+            fits[wname, k] = [plane_normal(p, base_cfg.robust_iters, base_cfg.robust_k,
+                                           pixel_area_weights(p, base_cfg.normal_k, base_cfg.min_incidence_cos) if wname == "area" else None)
+                              for p in d["points"]]
+
+    def blended(cfg, k):
+        T = raw[k].copy()
+        for i, (n, f) in enumerate(fits[cfg.normal_weighting, k]):
+            T[i, :3, :3] = blend_toward_normal(T[i, :3, :3], n, f, cfg)
+        return T
+
     lid = CLASS_NAMES.index("slider_lid")
-    rows, out = [], {"grid": []}
-    for fs, fp, ma in itertools.product(*POST_GRID.values()):
+    rows = []
+    out["grid"] = []
+    for wname, fs, fp, ma in itertools.product(*POST_GRID.values()):
         if fs == float("inf") and fp != 1.0:
             continue
-        cfg = replace(PostConfig(), flatness_scale=fs, flatness_power=fp, max_angle_deg=ma, hinge_side=False)
-        sc = {k: evaluate.score(refine_poses(raw[k], d["points"], names[k], cfg), d) for k, d in sets.items()}
-        r = {"flatness_scale": fs, "flatness_power": fp, "max_angle_deg": ma,
+        cfg = replace(base_cfg, normal_weighting=wname, flatness_scale=fs, flatness_power=fp, max_angle_deg=ma, hinge_side=False)
+        sc = {k: evaluate.score(blended(cfg, k), d) for k, d in sets.items()}
+        r = {"normal_weighting": wname, "flatness_scale": fs, "flatness_power": fp, "max_angle_deg": ma,
              **{k: {"mean": v["mean"]["rot_err_deg"], "slider_lid": v["per_class"]["slider_lid"]["rot_err_deg"]} for k, v in sc.items()}}
         out["grid"].append(r)
-    base = {k: evaluate.score(raw[k], d)["mean"]["rot_err_deg"] for k, d in sets.items()}
-    finite = [r for r in out["grid"] if np.isfinite(r["flatness_scale"])]
-    best = min(finite, key=lambda r: r["train_seen"]["mean"])
-    out["chosen"] = {k: best[k] for k in POST_GRID}
+    base = ens_score[subsets]
+    best = {w: min((r for r in out["grid"] if r["normal_weighting"] == w and np.isfinite(r["flatness_scale"])),
+                   key=lambda r: r["train_seen"]["mean"]) for w in POST_GRID["normal_weighting"]}
+    err = {w: _rot_errors(blended(replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False), "train_seen"), tr)
+           for w, r in best.items()}
+    diff, se = _class_balanced_diff(err["area"], err["none"], tr["cls"])
+    chosen = best["area"] if abs(diff) < 2 * se or diff < 0 else best["none"]
+    out["chosen"] = {"subsets": subsets, **{k: chosen[k] for k in POST_GRID}}
+    out["weighting_diff_train"] = {"area_minus_none_deg": diff, "standard_error_deg": se}
     for r in sorted(out["grid"], key=lambda r: r["train_seen"]["mean"]):
-        mark = " **chosen**" if r is best else ""
-        rows.append(f"| {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | {r['train_seen']['mean']:.2f}{mark} | "
-                    f"{r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
-    md = ["**Normal blend settings** (hinge step off; mean rotation error over the 9 classes, deg). Chosen: the lowest "
-          "train_seen mean among finite flatness scales. The test columns are shown, not used. Network alone: "
+        mark = " **chosen**" if r is chosen else (" (best plain)" if r is best["none"] else (" (best area)" if r is best["area"] else ""))
+        rows.append(f"| {r['normal_weighting']} | {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | "
+                    f"{r['train_seen']['mean']:.2f}{mark} | {r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | "
+                    f"{r['train_seen']['slider_lid']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
+    md = ["**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; mean rotation error over the 9 "
+          "classes, deg). Chosen: the lowest train_seen mean; the difference to it is paired and class-balanced, with "
+          "its standard error. The test columns are shown, not used.\n\n"
+          "| subsets | train_seen | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows),
+          f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step off; mean rotation error over the 9 classes, deg). Per weighting, "
+          "the lowest train_seen mean among finite flatness scales; between the weightings, the lower train mean "
+          "unless they differ by less than two standard errors of the paired class-balanced difference, a tie going "
+          "to area weighting (unbiased under pixel sampling). The test columns are shown, not used. Before the blend: "
           + ", ".join(f"{k} {v:.2f}" for k, v in base.items()) + f" (slider_lid is class {lid + 1}).\n\n"
-          "| flatness_scale | power | max angle | train_seen | test_seen | test_unseen | slider_lid seen | slider_lid unseen |\n"
-          "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
+          f"Best area-weighted minus best plain on train_seen: {diff:+.3f} deg (standard error {se:.3f}): "
+          + ("a tie" if abs(diff) < 2 * se else "significant") + f"; chosen: {chosen['normal_weighting']}.\n\n"
+          "| weighting | flatness_scale | power | max angle | train_seen | test_seen | test_unseen | slider_lid train | slider_lid seen | slider_lid unseen |\n"
+          "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
+    # drawer front snap on the chosen blend's poses
+    blend_cfg = replace(base_cfg, **{k: chosen[k] for k in POST_GRID}, hinge_side=False)
+    drawer = CLASS_NAMES.index(base_cfg.front_class)
+    front_rows, out["front_grid"] = [], []
+    for k, d in sets.items():
+        sel = np.nonzero(d["cls"] == drawer)[0]
+        T = blended(blend_cfg, k)[sel]
+        planes = [dominant_plane(d["points"][i], base_cfg.front_ransac_m, base_cfg.front_iterations) for i in sel]
+        sub = {"T_cp": d["T_cp"][sel], "cls": d["cls"][sel]}
+        fits[k, "front"] = (T, planes, sub)
+    before = {k: float(np.mean(_rot_errors(T, sub))) for k, (T, _, sub) in ((k, fits[k, "front"]) for k in sets)}
+    for ga, mi in itertools.product(*FRONT_GRID.values()):
+        cfg = replace(blend_cfg, front_guard_deg=ga, front_min_inliers=mi)
+        r = {"front_guard_deg": ga, "front_min_inliers": mi}
+        for k in sets:
+            T, planes, sub = fits[k, "front"]
+            T2 = T.copy()
+            for j, (nrm, share) in enumerate(planes):
+                T2[j, :3, :3] = front_snap(T[j, :3, :3], nrm, share, cfg)
+            r[k] = float(np.mean(_rot_errors(T2, sub)))
+        out["front_grid"].append(r)
+    fbest = min(out["front_grid"], key=lambda r: r["train_seen"])
+    out["chosen"].update({k: fbest[k] for k in FRONT_GRID})
+    for r in sorted(out["front_grid"], key=lambda r: r["train_seen"]):
+        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train_seen']:.2f}"
+                          f"{' **chosen**' if r is fbest else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} |")
+    md.append(f"**Drawer front snap** (safag/post.py step 3; {base_cfg.front_class}'s mean rotation error, deg, on the chosen "
+              "blend's poses). Chosen: the lowest train_seen mean. Before the snap: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ".\n\n"
+              "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
     # hinge probe: C by 5-fold cross-validation on the training doors
     door = CLASS_NAMES.index("hinge_door")
     tr = sets["train_seen"]

@@ -104,7 +104,8 @@ def render(card: dict) -> str:
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
-        f"- Post-steps (safag/post.py, settings chosen on train_seen by `benchmarks/bench_safag.py --post-grid`): "
+        f"- Inference steps (the point-subset ensemble, safag/ensemble.py, and the post-steps, safag/post.py; settings "
+        "chosen on train_seen by `benchmarks/bench_safag.py --post-grid`): "
         f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} train_seen doors "
         f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
@@ -116,7 +117,7 @@ def render(card: dict) -> str:
     ]
     for split, res in card["tables"].items():
         lines += [format_table(res["safag"], f"SAFAG, {split}"), "", format_table(res["obb_baseline"], f"OBB baseline, {split}"), ""]
-    lines += ["The network alone (no post-steps), mean rotation error: "
+    lines += ["The network alone (one draw of points, no ensemble or post-steps), mean rotation error: "
               + ", ".join(f"{split} {res['network_only']['mean']['rot_err_deg']:.2f} deg" for split, res in card["tables"].items()), ""]
     seen, unseen = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
     fs = card["fixed_set"]
