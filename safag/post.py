@@ -49,6 +49,8 @@ NORMAL_WEIGHTINGS = ("area", "none")
 class PostConfig:
     """Inference settings after training (saved in the checkpoint; defaults chosen on train_seen, --post-grid)."""
     subsets: int = 4                 # point-subset ensemble (safag/ensemble.py): the network on up to this many disjoint draws
+    max_points: int = 4096           # the steps read at most this many of a part's points (a seeded draw): a real segment
+                                     # can hold 50k; 4096 give a plane's normal to ~0.1 deg at 2 mm noise over 10 cm
     normal_blend: bool = True        # step 1 on/off
     flatness_scale: float = 0.6      # f at which the plane normal gets half the weight
     flatness_power: float = 2.0      # how fast the weight falls with f
@@ -68,8 +70,9 @@ class PostConfig:
     front_guard_deg: float = 30.0    # and lie further than this from the pose's z
 
     def __post_init__(self):
-        if not isinstance(self.subsets, int) or self.subsets < 1:
-            raise ToolkitError(f"subsets must be an integer >= 1, got {self.subsets!r}")
+        for name in ("subsets", "max_points"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ToolkitError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if self.normal_weighting not in NORMAL_WEIGHTINGS:
             raise ToolkitError(f"normal_weighting must be one of {NORMAL_WEIGHTINGS}, got {self.normal_weighting!r}")
 
@@ -261,6 +264,8 @@ def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = P
         raise ShapeError(f"{len(T)} poses, {len(points_list)} point sets, {len(class_names)} classes")
     for i, (p, name) in enumerate(zip(points_list, class_names)):
         p = np.asarray(p, float)
+        if len(p) > cfg.max_points:
+            p = p[np.random.default_rng(0).choice(len(p), cfg.max_points, replace=False)]
         if cfg.hinge_side and hinge_probe is not None and name == cfg.hinge_class:
             T[i, :3, :3] = hinge_side_fix(T[i, :3, :3], p, hinge_probe)
         if cfg.normal_blend:

@@ -202,6 +202,21 @@ def test_refine_poses_applies_each_step_where_it_belongs():
         refine_poses(T, [p], ["hinge_door"] * 2)
 
 
+def test_refine_poses_reads_at_most_max_points():
+    """A large segment is thinned to max_points before the steps; the blended pose barely moves."""
+    R_true = _facing(11)
+    p = _disc(R_true, n=30000, noise_m=0.002, seed=12)
+    T = np.eye(4)[None].copy()
+    T[0, :3, :3] = Rotation.from_rotvec([np.radians(4.0), 0, 0]).as_matrix() @ R_true
+    thin = refine_poses(T, [p], ["slider_lid"], PostConfig())
+    full = refine_poses(T, [p], ["slider_lid"], PostConfig(max_points=len(p)))
+    # 2 mm noise over a 10 cm disc: 4096 points pin the normal to ~0.05 deg, all 30000 to ~0.02
+    assert geodesic_angle_deg(thin[0, :3, :3], full[0, :3, :3]) < 0.2
+    assert _angle(thin[0, :3, 2], R_true[:, 2]) < 0.3
+    with pytest.raises(ToolkitError):
+        PostConfig(max_points=0)
+
+
 def test_checkpoint_carries_the_post_steps(tmp_path):
     from safag.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
     from safag.net import SAFAG
