@@ -6,7 +6,7 @@ eval/predictions.json. Formats: docs/eval.md.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +29,8 @@ class EvalConfig:
     min_points: int = 32  # fewer segmented points than this: the frame is skipped, not guessed at
     seed: int = 0  # point sampling
     batch_size: int = 32  # parts per model call
+    model_subsets: int = 0  # the model's point-subset ensemble (safag/ensemble.py): 0 keeps the checkpoint's own
+                            # (4 draws); 1 is about 3x faster and some degrees less accurate (BENCHMARKS.md)
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
@@ -112,6 +114,8 @@ def predict_items(items: list[dict], checkpoint, cfg: EvalConfig, progress=None)
     import safag
 
     model = safag.load_model(checkpoint, device="cpu")
+    if cfg.model_subsets:
+        model.post_cfg = replace(model.post_cfg, subsets=cfg.model_subsets)
     preds: dict = {}
     batches = [items[i:i + cfg.batch_size] for i in range(0, len(items), cfg.batch_size)]
     for batch in (progress(batches, "model", len(batches)) if progress else batches):

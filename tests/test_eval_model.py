@@ -60,3 +60,27 @@ def test_too_few_points_is_skipped_and_counted_as_a_miss(tmp_path, tiny_checkpoi
     s = json.loads((root / "eval" / "scores.json").read_text())
     assert len(s["skipped"]) == 2 and s["summary"]["overall"]["n_missing"] == 2
     assert s["summary"]["overall"]["acc_10deg10cm"] == 0.0
+
+
+def test_model_subsets_overrides_the_checkpoint_ensemble(tiny_checkpoint):
+    """EvalConfig.model_subsets = 1 runs the network on one draw (the fast setting); 0 keeps the
+    checkpoint's ensemble."""
+    from dataclasses import replace
+
+    import safag
+    from eval import EvalConfig, predict_items
+
+    rng = np.random.default_rng(0)
+    items = [{"part": "knob", "class": "hinge_knob", "index": i,
+              "points_c": rng.normal(scale=0.03, size=(4096, 3)) + [0, 0, 0.6]} for i in range(3)]
+    model = safag.load_model(tiny_checkpoint)  # reads 1024 points: 4096 hold its 4 draws
+    pts, cls = [it["points_c"] for it in items], [it["class"] for it in items]
+    for subsets in (1, 4):
+        model.post_cfg = replace(model.post_cfg, subsets=subsets)
+        want = safag.predict_batch(model, pts, cls)
+        got = predict_items(items, tiny_checkpoint, EvalConfig(model_subsets=subsets if subsets == 1 else 0))
+        for i, T in enumerate(want):
+            np.testing.assert_allclose(got["knob"][i], T, atol=1e-6)
+    # the two settings really differ: the ensemble's translation is the mean over its draws
+    one, four = (predict_items(items, tiny_checkpoint, EvalConfig(model_subsets=m))["knob"] for m in (1, 0))
+    assert not all(np.allclose(one[i], four[i], atol=1e-6) for i in range(3))
