@@ -13,7 +13,6 @@ Needs the test sets (`python cli.py model data`). Results: benchmarks/results/sa
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import tempfile
 import time
@@ -440,13 +439,13 @@ def post_grid(per_class_train: int = 250) -> tuple:
     import numpy as np
 
     from core.gapart import CLASS_NAMES
+    from safag import evaluate
     from safag.checkpoint import load_checkpoint
     from safag.data import DATA_DIR, default_test_path, load_npz
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
     from safag.post import (PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_logit,
                             pixel_area_weights, plane_normal)
-    from safag import evaluate
 
     model, _ = load_checkpoint()
     sets = {"train_seen": _subset(load_npz(DATA_DIR / "train_seen.npz"), per_class_train),
@@ -558,7 +557,6 @@ def post_grid(per_class_train: int = 250) -> tuple:
               "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
     # hinge probe: C by 5-fold cross-validation on the training doors
     door = CLASS_NAMES.index("hinge_door")
-    tr = sets["train_seen"]
     sel = np.nonzero(tr["cls"] == door)[0]
     fold = np.arange(len(sel)) % 5
     cv = {}
