@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 from pathlib import Path
 
 import torch
@@ -15,7 +16,7 @@ from core.errors import ToolkitError
 from core.io import write_bytes_atomic
 
 from .config import SafagConfig
-from .post import PostConfig
+from .post import HINGE_FEATURES, PostConfig
 
 FORMAT = "safag-checkpoint"
 # SafagConfig switches newer than the first checkpoints: a saved config without one predates it (off)
@@ -79,4 +80,9 @@ def load_checkpoint(path=None, device: str = "cpu"):
     except ToolkitError as e:
         raise ToolkitError(f"{path}: post-step settings: {e}") from None
     model.hinge_probe = post.get("hinge_probe")
+    if model.hinge_probe is not None and model.hinge_probe.get("features") != HINGE_FEATURES:
+        warnings.warn(f"{path or DEFAULT_CHECKPOINT}: its hinge probe was fitted on other door features "
+                      f"({model.hinge_probe.get('features', 'the 10 x 3 histogram')}); the door step is off until "
+                      f"`python cli.py model calibrate --checkpoint {path or DEFAULT_CHECKPOINT}`")
+        model.hinge_probe = None
     return model.to(device).eval(), obj

@@ -12,10 +12,11 @@ only ``n_points`` of them).
    smallest rotation). A normal more than ``max_angle_deg`` from every axis is left alone: the
    network disagrees about which face is seen, and the network is right more often.
 2. **Hinge side of doors.** The network guesses a door's hinge side at chance (docs/model.md); a
-   logistic regression on a 10 x 3 point-density histogram (the handle and its depth shadow sit at
-   the free edge) gets it right about 3 times in 4. Where it disagrees with the network's pose, the
-   pose turns by pi about its z (the door's normal), which moves the hinge to the other edge.
-   The probe is fitted on the training set (``fit_hinge_probe``) and stored in the checkpoint.
+   logistic regression on the door's point density near each edge (``hinge_features``: the handle
+   and its depth shadow sit near the free edge) gets it right about 4 times in 5. Where it disagrees
+   with the network's pose, the pose turns by pi about its z (the door's normal), which moves the
+   hinge to the other edge. The probe is fitted on seen doors (``fit_hinge_probe``, train_seen's and
+   the probe set's) and stored in the checkpoint.
 
 3. **Drawer front.** A drawer's cloud holds its front and, when it is open, its tray, so the whole
    cloud is not flat and step 1 barely moves it. The front is its largest plane: a RANSAC plane's
@@ -39,7 +40,9 @@ from core.errors import ShapeError, ToolkitError
 from core.se3 import rot_axis_angle
 
 CAMERA_UP = np.array([0.0, -1.0, 0.0])   # OpenCV camera axes: image-up is -y
-HINGE_BINS = (10, 3)                      # density histogram: 10 bins along the hinge frame's y (hinge edge to free edge), 3 along its x
+HINGE_FEATURES = "edge-bands-1"                            # the hinge_features version a probe was fitted on
+HINGE_EDGE_BINS_M = np.arange(0.0, 0.081, 0.01)            # hinge probe cells: 1 cm bands from each edge ...
+HINGE_ALONG_BINS_M = (0.0, 0.03, 0.06, 0.10, 10.0)         # ... x distance from the door's middle along the hinge
 
 
 NORMAL_WEIGHTINGS = ("area", "none")
@@ -172,16 +175,36 @@ def hinge_frame(points_c: np.ndarray) -> np.ndarray:
 
 
 def hinge_features(points_c: np.ndarray) -> tuple:
-    """(features (33,), hinge frame (3, 3)): the share of points in each cell of a 10 x 3 grid over
-    the points' extent in the hinge frame (rows along its y), then the view direction in that frame."""
-    p = np.asarray(points_c, float)
+    """(features (33,), hinge frame (3, 3)) for the hinge-side probe.
+
+    The handle sits 3.5-5 cm from a door's free edge, centred along the hinge, and hides the door
+    behind it (its depth shadow too). So the features are the door's point density at metric
+    distances from each edge: HINGE_EDGE_BINS_M from the edge x HINGE_ALONG_BINS_M from the door's
+    middle along the hinge, each point weighted by its pixel's area (``pixel_area_weights``: the
+    camera's perspective alone makes one edge denser) and the density normalised by the door's
+    mean. The 32 cells are the +y edge's minus the -y edge's, then the view direction's y in the
+    hinge frame: mirroring the door negates every feature, so a probe without bias is mirror-consistent.
+    Points more than 3 MAD off the door's plane (its thin side faces) are left out."""
+    p = _as_points(points_c)
     F = hinge_frame(p)
     q = (p - p.mean(0)) @ F
-    qn = 2 * (q - q.min(0)) / (q.max(0) - q.min(0) + 1e-12) - 1
-    h, _, _ = np.histogram2d(np.clip(qn[:, 1], -1, 1 - 1e-9), np.clip(qn[:, 0], -1, 1 - 1e-9),
-                             bins=HINGE_BINS, range=((-1, 1), (-1, 1)))
+    r = q[:, 2] - np.median(q[:, 2])
+    plane = np.abs(r) < 3 * 1.4826 * np.median(np.abs(r)) + 1e-9
+    w = pixel_area_weights(p)[plane]
+    w = w / w.mean()
+    y, x = q[plane, 1], q[plane, 0]
+    y_lo, y_hi = np.percentile(y, [0.5, 99.5])
+    x_lo, x_hi = np.percentile(x, [0.5, 99.5])
+    along = np.abs(x - (x_lo + x_hi) / 2)
+    density = len(y) / max((y_hi - y_lo) * (x_hi - x_lo), 1e-6)   # points per m^2
+    e, a = HINGE_EDGE_BINS_M, np.asarray(HINGE_ALONG_BINS_M)
+    cell_area = np.diff(e)[:, None] * 2 * np.diff(np.minimum(a, (x_hi - x_lo) / 2))[None, :]
+    cells = []
+    for dist in (y_hi - y, y - y_lo):  # from the +y edge, from the -y edge
+        h, _, _ = np.histogram2d(dist, along, bins=(e, a), weights=w)
+        cells.append(h / (density * np.maximum(cell_area, 1e-4)))
     to_cam = -p.mean(0) / max(np.linalg.norm(p.mean(0)), 1e-12)
-    return np.concatenate([h.ravel() / len(q), to_cam @ F]), F
+    return np.concatenate([(cells[0] - cells[1]).ravel(), [to_cam @ F[:, 1]]]), F
 
 
 def logistic_regression(X: np.ndarray, y: np.ndarray, C: float = 1.0) -> tuple:
@@ -209,12 +232,14 @@ def logistic_regression(X: np.ndarray, y: np.ndarray, C: float = 1.0) -> tuple:
 def fit_hinge_probe(points_list, R_cp_true: np.ndarray, C: float = 1.0) -> dict:
     """``logistic_regression`` of "the door's +y (its free edge, CONVENTIONS.md) points along the hinge
     frame's +y" from ``hinge_features``. C = 1 was the best of 0.1 / 1 / 10 in 5-fold cross-validation
-    on train_seen's doors. Returns plain lists (checkpoint)."""
+    on the 2000 seen doors it is fitted on (bench_safag.py --post-grid). Returns plain lists and the
+    feature version (checkpoint)."""
     X, F = zip(*[hinge_features(p) for p in points_list])
     X, F = np.array(X), np.array(F)
     y = np.einsum("si,si->s", np.asarray(R_cp_true)[:, :, 1], F[:, :, 1]) > 0
     mu, sd, w, b = logistic_regression(X, y, C)
-    return {"mu": mu.tolist(), "sd": sd.tolist(), "w": w.tolist(), "b": b, "n_train": int(len(y)), "C": C}
+    return {"mu": mu.tolist(), "sd": sd.tolist(), "w": w.tolist(), "b": b, "n_train": int(len(y)), "C": C,
+            "features": HINGE_FEATURES}
 
 
 def hinge_logit(points_c: np.ndarray, probe: dict) -> tuple:

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from core.errors import ShapeError, ToolkitError
 from core.se3 import geodesic_angle_deg, is_rigid
 from safag.config import SafagConfig
-from safag.post import (PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_frame,
+from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_frame,
                         hinge_side_fix, pixel_area_weights, plane_normal, refine_poses)
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
@@ -224,10 +224,17 @@ def test_checkpoint_carries_the_post_steps(tmp_path):
     torch.manual_seed(0)
     m = SAFAG(TINY)
     m.post_cfg = PostConfig(flatness_scale=0.3)
-    m.hinge_probe = {"mu": [0.0] * 33, "sd": [1.0] * 33, "w": [0.5] * 33, "b": 0.1, "n_train": 3, "C": 1.0}
+    m.hinge_probe = {"mu": [0.0] * 33, "sd": [1.0] * 33, "w": [0.5] * 33, "b": 0.1, "n_train": 3, "C": 1.0,
+                     "features": HINGE_FEATURES}
     save_checkpoint(tmp_path / "m.pt", m)
     m2, _ = load_checkpoint(tmp_path / "m.pt")
     assert m2.post_cfg == m.post_cfg and m2.hinge_probe == m.hinge_probe
+    # a probe fitted on other (older) door features: dropped with a warning naming the fix, not misapplied
+    m.hinge_probe = {k: v for k, v in m.hinge_probe.items() if k != "features"}
+    save_checkpoint(tmp_path / "old_probe.pt", m)
+    with pytest.warns(UserWarning, match="model calibrate"):
+        m4, _ = load_checkpoint(tmp_path / "old_probe.pt")
+    assert m4.hinge_probe is None
     # a checkpoint older than the post-steps: default settings, no probe (step 2 off)
     obj = read_checkpoint(tmp_path / "m.pt")
     del obj["post"]
@@ -270,6 +277,14 @@ def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
     assert r.exit_code == 0, r.output
     m2, _ = load_checkpoint(tmp_path / "m.pt")
     assert m2.post_cfg == PostConfig() and m2.hinge_probe["n_train"] == 24
+    # the probe set beside the training set (as `model data` writes it) adds its doors
+    save_npz(tmp_path / "probe_doors.npz", {"points": pts[:10], "T_cp": T[:10], "cls": np.full(10, door)})
+    r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "doors.npz")])
+    assert r.exit_code == 0, r.output
+    assert load_checkpoint(tmp_path / "m.pt")[0].hinge_probe["n_train"] == 34
+    r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "doors.npz"),
+                                 "--probe-data", str(tmp_path / "missing.npz")])
+    assert r.exit_code == 1 and "missing.npz" in r.output
 
 
 def _drawer(R_cp, floor_share, seed=0, n=2000):
