@@ -364,22 +364,24 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
 @model_app.command("data")
 @user_errors
 def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder for the .npz sets."),
-               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen (default all)."),
+               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, probe_doors (default all)."),
                per_class: Optional[int] = typer.Option(None, help="Override samples per class (default: the fixed sets')."),
                n_points: int = typer.Option(1024, help="Points stored per sample.")):
     """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches."""
     from tqdm import tqdm
 
+    from core.gapart import CLASS_NAMES
     from safag.data import SETS, DataConfig, generate, save_npz
 
     for name in sets or list(SETS):
         if name not in SETS:
             from core.errors import ToolkitError
             raise ToolkitError(f"unknown set {name!r}; choose from {', '.join(SETS)}")
-        n, split, seed = SETS[name]
+        n, split, seed, *classes = SETS[name]
         n = per_class or n
-        with tqdm(total=9 * n, desc=name, unit="sample") as bar:
-            d = generate(n, split, seed, DataConfig(n_points=n_points),
+        classes = classes[0] if classes else CLASS_NAMES
+        with tqdm(total=len(classes) * n, desc=name, unit="sample") as bar:
+            d = generate(n, split, seed, DataConfig(n_points=n_points), classes=classes,
                          progress=lambda k, tot: (setattr(bar, "n", k), bar.refresh()))
         save_npz(out / f"{name}.npz", d)
         typer.echo(f"{name}: {len(d['cls'])} samples -> {out / (name + '.npz')}")
@@ -417,11 +419,13 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
 @user_errors
 def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpoint (rewritten in place unless --out)."),
                     data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Its training set (.npz)."),
+                    probe_data: Optional[Path] = typer.Option(None, help="Extra doors for the probe (default: probe_doors.npz beside --data, if there)."),
                     out: Optional[Path] = typer.Option(None, help="Write the calibrated checkpoint here instead.")):
-    """Fit the post-steps' hinge-side probe (safag/post.py) on the training set; `train` does this itself."""
+    """Fit the post-steps' hinge-side probe (safag/post.py) on the training set's doors and the probe
+    set's; `train` does this itself."""
     from safag import train
 
-    probe = train.calibrate(checkpoint, data, out)
+    probe = train.calibrate(checkpoint, data, out, probe_data)
     typer.echo(f"hinge probe fitted on {probe['n_train']} samples -> {out or checkpoint}")
 
 

@@ -187,8 +187,17 @@ def load_npz(path) -> dict:
 
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "runs" / "safag_data"
-# the fixed sets (samples per class, seed): what `model data` writes and the model card reports
-SETS = {"train_seen": (250, "seen", 7), "test_seen": (40, "seen", 101), "test_unseen": (40, "unseen", 202)}
+# the fixed sets (samples per class, split, seed[, classes]): what `model data` writes and the model
+# card reports. probe_doors: extra seen doors for the hinge-side probe (safag/post.py), which the
+# training set's 250 leave short (its accuracy still rises up to ~1000 doors, docs/model.md)
+SETS = {"train_seen": (250, "seen", 7), "test_seen": (40, "seen", 101), "test_unseen": (40, "unseen", 202),
+        "probe_doors": (1750, "seen", 13, ("hinge_door",))}
+PROBE_SET = "probe_doors"
+
+
+def probe_path(train_path) -> Path:
+    """Where `model data` puts the probe set: beside the training set."""
+    return Path(train_path).parent / f"{PROBE_SET}.npz"
 
 
 def default_test_path(split: str) -> Path:

@@ -106,7 +106,7 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         elapsed = elapsed0 + time.time() - t0
         meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
         t_fit = time.time()
-        model.hinge_probe = fit_post(data, model.post_cfg)
+        model.hinge_probe = fit_post(data, model.post_cfg, _probe_set(data_path))
         meta["post_fit_s"] = round(time.time() - t_fit, 1)
         save_checkpoint(out / "safag.pt", model, meta=meta)
         return elapsed
@@ -149,29 +149,46 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
 
 
-def fit_post(data: dict, post_cfg) -> dict | None:
-    """The hinge-side probe (safag/post.py) fitted on the training set's ``post_cfg.hinge_class``
-    samples (all their stored points); None when the set holds fewer than 20 of them."""
+def _probe_set(data_path, probe=None) -> dict | None:
+    """The probe set: ``probe``, else probe_doors.npz beside the training set when `model data` wrote it."""
+    from .data import probe_path
+
+    path = Path(probe) if probe is not None else (probe_path(data_path) if data_path is not None else None)
+    if path is None or (probe is None and not path.is_file()):
+        return None
+    return load_npz(path)
+
+
+def fit_post(data: dict, post_cfg, extra: dict | None = None) -> dict | None:
+    """The hinge-side probe (safag/post.py) fitted on the ``post_cfg.hinge_class`` samples of the
+    training set and of ``extra`` (the probe set; all their stored points); None when they hold
+    fewer than 20."""
     from core.gapart import get_class
 
     from .post import fit_hinge_probe
 
-    sel = np.nonzero(data["cls"] == get_class(post_cfg.hinge_class).id - 1)[0]
-    if len(sel) < 20:
+    k = get_class(post_cfg.hinge_class).id - 1
+    pts, R = [], []
+    for d in (data, extra or {"cls": np.zeros(0, int)}):
+        for i in np.nonzero(d["cls"] == k)[0]:
+            pts.append(d["points"][i])
+            R.append(d["T_cp"][i, :3, :3])
+    if len(pts) < 20:
         return None
-    return fit_hinge_probe([data["points"][i] for i in sel], data["T_cp"][sel, :3, :3])
+    return fit_hinge_probe(pts, np.array(R))
 
 
-def calibrate(checkpoint, data_path, out=None) -> dict:
+def calibrate(checkpoint, data_path, out=None, probe=None) -> dict:
     """Give an already trained ``checkpoint`` the post-steps: today's default settings (PostConfig())
-    and the hinge probe fitted on ``data_path`` (its training set); write it (to ``out``, default in
-    place). Returns the probe."""
+    and the hinge probe fitted on the doors of ``data_path`` (its training set) and of the probe set
+    (``probe``, default probe_doors.npz beside the training set if present); write it (to ``out``,
+    default in place). Returns the probe."""
     from .checkpoint import load_checkpoint
     from .post import PostConfig
 
     model, obj = load_checkpoint(checkpoint)
     model.post_cfg = PostConfig()
-    model.hinge_probe = fit_post(load_npz(data_path), model.post_cfg)
+    model.hinge_probe = fit_post(load_npz(data_path), model.post_cfg, _probe_set(data_path, probe))
     if model.hinge_probe is None:
         raise ToolkitError(f"{data_path}: fewer than 20 {model.post_cfg.hinge_class} samples to fit the hinge probe on")
     meta = {**obj.get("meta", {}), "post_fit_data": str(data_path)}
