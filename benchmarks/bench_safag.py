@@ -444,8 +444,8 @@ def post_grid(per_class_train: int = 250) -> tuple:
     from safag.data import DATA_DIR, default_test_path, load_npz
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
-    from safag.post import (PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_logit,
-                            pixel_area_weights, plane_normal)
+    from safag.post import (PostConfig, blend_toward_normal, dominant_plane, front_snap, hinge_features,
+                            logistic_regression, pixel_area_weights, plane_normal)
 
     model, _ = load_checkpoint()
     sets = {"train_seen": _subset(load_npz(DATA_DIR / "train_seen.npz"), per_class_train),
@@ -555,23 +555,34 @@ def post_grid(per_class_train: int = 250) -> tuple:
               "blend's poses). Chosen: the lowest train_seen mean. Before the snap: "
               + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ".\n\n"
               "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
-    # hinge probe: C by 5-fold cross-validation on the training doors
+    # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (train_seen + probe_doors)
+    from safag.train import _probe_set
+
     door = CLASS_NAMES.index("hinge_door")
-    sel = np.nonzero(tr["cls"] == door)[0]
-    fold = np.arange(len(sel)) % 5
-    cv = {}
-    for C in (0.1, 1.0, 10.0):
-        acc = []
+    pool = [d for d in (tr, _probe_set(DATA_DIR / "train_seen.npz")) if d is not None]
+    pts = [d["points"][i] for d in pool for i in np.nonzero(d["cls"] == door)[0]]
+    R = np.concatenate([d["T_cp"][d["cls"] == door, :3, :3] for d in pool])
+    X, F = (np.array(v) for v in zip(*[hinge_features(p) for p in pts]))
+    y = np.einsum("si,si->s", R[:, :, 1], F[:, :, 1]) > 0
+    fold = np.arange(len(y)) % 5
+
+    def cv_accuracy(C, n_train=None):
+        hits = []
         for f in range(5):
-            probe = fit_hinge_probe([tr["points"][i] for i in sel[fold != f]], tr["T_cp"][sel[fold != f], :3, :3], C)
-            for i in sel[fold == f]:
-                logit, F = hinge_logit(tr["points"][i], probe)
-                acc.append((logit > 0) == (tr["T_cp"][i, :3, 1] @ F[:, 1] > 0))
-        cv[C] = float(np.mean(acc))
-    out["hinge_probe_cv"] = cv
-    md.append("**Hinge probe** (logistic regression on the 10 x 3 density histogram): 5-fold cross-validated hinge-side "
-              f"accuracy on the {len(sel)} train_seen doors by L2 strength C: "
-              + ", ".join(f"C = {C:g}: {100 * a:.0f}%" for C, a in cv.items()) + f". Chosen: C = {max(cv, key=cv.get):g}.")
+            fit = np.nonzero(fold != f)[0][:n_train]
+            mu, sd, w, b = logistic_regression(X[fit], y[fit], C)
+            hits.append(((((X[fold == f] - mu) / sd) @ w + b) > 0) == y[fold == f])
+        return float(np.mean(np.concatenate(hits)))
+
+    cv = {C: cv_accuracy(C) for C in (0.1, 1.0, 10.0)}
+    best_C = max(cv, key=cv.get)
+    curve = {n: cv_accuracy(best_C, n) for n in (200, 500, 1000) if n < 0.8 * len(y)}
+    out["hinge_probe_cv"], out["hinge_probe_curve"] = cv, curve
+    md.append(f"**Hinge probe** (logistic regression on safag.post.hinge_features): 5-fold cross-validated hinge-side "
+              f"accuracy on the {len(y)} doors it is fitted on (train_seen's and probe_doors') by L2 strength C: "
+              + ", ".join(f"C = {C:g}: {100 * a:.1f}%" for C, a in cv.items()) + f". Chosen: C = {best_C:g}. "
+              "Fitted on fewer doors (same folds, C chosen): "
+              + ", ".join(f"{n}: {100 * a:.1f}%" for n, a in curve.items()) + ".")
     return "\n\n".join(md), out
 
 

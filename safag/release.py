@@ -106,7 +106,7 @@ def render(card: dict) -> str:
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
         f"- Inference steps (the point-subset ensemble, safag/ensemble.py, and the post-steps, safag/post.py; settings "
         "chosen on train_seen by `benchmarks/bench_safag.py --post-grid`): "
-        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} train_seen doors "
+        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (train_seen's and probe_doors') "
         f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
