@@ -556,12 +556,9 @@ def post_grid(per_class_train: int = 250) -> tuple:
               + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ".\n\n"
               "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
     # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (train_seen + probe_doors)
-    from safag.train import _probe_set
+    from safag.train import _probe_set, hinge_samples
 
-    door = CLASS_NAMES.index("hinge_door")
-    pool = [d for d in (tr, _probe_set(DATA_DIR / "train_seen.npz")) if d is not None]
-    pts = [d["points"][i] for d in pool for i in np.nonzero(d["cls"] == door)[0]]
-    R = np.concatenate([d["T_cp"][d["cls"] == door, :3, :3] for d in pool])
+    pts, R = hinge_samples(tr, base_cfg, _probe_set(DATA_DIR / "train_seen.npz"))
     X, F = (np.array(v) for v in zip(*[hinge_features(p) for p in pts]))
     y = np.einsum("si,si->s", R[:, :, 1], F[:, :, 1]) > 0
     fold = np.arange(len(y)) % 5

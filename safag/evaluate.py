@@ -69,10 +69,10 @@ def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds:
     for b in batch_sizes:
         pts = list(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6])
         names = [CLASS_NAMES[c] for c in rng.integers(0, len(CLASSES), b)]
-        predict_batch(model, pts, names, batch_size=max(b, 1) * model.post_cfg.subsets)
+        predict_batch(model, pts, names, batch_size=b * model.post_cfg.subsets)
         t0, k = time.perf_counter(), 0
         while time.perf_counter() - t0 < seconds or k < 2:
-            predict_batch(model, pts, names, batch_size=max(b, 1) * model.post_cfg.subsets)
+            predict_batch(model, pts, names, batch_size=b * model.post_cfg.subsets)
             k += 1
         dt = (time.perf_counter() - t0) / k
         out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt, "points_per_part": n}

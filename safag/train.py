@@ -159,23 +159,27 @@ def _probe_set(data_path, probe=None) -> dict | None:
     return load_npz(path)
 
 
-def fit_post(data: dict, post_cfg, extra: dict | None = None) -> dict | None:
-    """The hinge-side probe (safag/post.py) fitted on the ``post_cfg.hinge_class`` samples of the
-    training set and of ``extra`` (the probe set; all their stored points); None when they hold
-    fewer than 20."""
+def hinge_samples(data: dict, post_cfg, extra: dict | None = None) -> tuple:
+    """(points list, true rotations (S, 3, 3)) of the ``post_cfg.hinge_class`` samples of the
+    training set and of ``extra`` (the probe set): what the hinge probe is fitted on."""
     from core.gapart import get_class
 
+    k = get_class(post_cfg.hinge_class).id - 1
+    pool = [d for d in (data, extra) if d is not None]
+    pts = [d["points"][i] for d in pool for i in np.nonzero(d["cls"] == k)[0]]
+    R = np.concatenate([d["T_cp"][d["cls"] == k, :3, :3] for d in pool]) if pts else np.zeros((0, 3, 3))
+    return pts, R
+
+
+def fit_post(data: dict, post_cfg, extra: dict | None = None) -> dict | None:
+    """The hinge-side probe (safag/post.py) fitted on ``hinge_samples`` (all their stored points);
+    None when there are fewer than 20."""
     from .post import fit_hinge_probe
 
-    k = get_class(post_cfg.hinge_class).id - 1
-    pts, R = [], []
-    for d in (data, extra or {"cls": np.zeros(0, int)}):
-        for i in np.nonzero(d["cls"] == k)[0]:
-            pts.append(d["points"][i])
-            R.append(d["T_cp"][i, :3, :3])
+    pts, R = hinge_samples(data, post_cfg, extra)
     if len(pts) < 20:
         return None
-    return fit_hinge_probe(pts, np.array(R))
+    return fit_hinge_probe(pts, R)
 
 
 def calibrate(checkpoint, data_path, out=None, probe=None) -> dict:
