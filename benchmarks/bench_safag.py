@@ -469,6 +469,9 @@ def post_grid(per_class_train: int = 250) -> tuple:
     raw = ens[subsets]
     out = {"subsets": {str(m): {**ens_score[m], "train_minus_best_deg": ens_diff[m][0], "standard_error_deg": ens_diff[m][1]}
                        for m in SUBSETS_GRID}, "chosen_subsets": subsets}
+    # how much one draw's choice of points moves the mean: each of the kmax draws alone
+    out["single_draws"] = {k: [evaluate.score(draws[k][j], d)["mean"]["rot_err_deg"] for j in range(len(draws[k]))]
+                           for k, d in sets.items()}
     ens_rows = [f"| {m} | {ens_score[m]['train_seen']:.2f}{' **chosen**' if m == subsets else ''} | "
                 f"{ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | {ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} |"
                 for m in SUBSETS_GRID]
@@ -515,7 +518,9 @@ def post_grid(per_class_train: int = 250) -> tuple:
     md = ["**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; mean rotation error over the 9 "
           "classes, deg). Chosen: the lowest train_seen mean; the difference to it is paired and class-balanced, with "
           "its standard error. The test columns are shown, not used.\n\n"
-          "| subsets | train_seen | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows),
+          "| subsets | train_seen | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows)
+          + "\n\nEach disjoint draw alone (mean rotation error, deg): "
+          + "; ".join(f"{k} " + " / ".join(f"{v:.2f}" for v in vs) for k, vs in out["single_draws"].items()) + ".",
           f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step off; mean rotation error over the 9 classes, deg). Per weighting, "
           "the lowest train_seen mean among finite flatness scales; between the weightings, the lower train mean "
           "unless they differ by less than two standard errors of the paired class-balanced difference, a tie going "
@@ -536,6 +541,11 @@ def post_grid(per_class_train: int = 250) -> tuple:
         sub = {"T_cp": d["T_cp"][sel], "cls": d["cls"][sel]}
         fits[k, "front"] = (T, planes, sub)
     before = {k: float(np.mean(_rot_errors(T, sub))) for k, (T, _, sub) in ((k, fits[k, "front"]) for k in sets)}
+    # is the largest plane the front? its normal against the true pull axis x
+    plane_x_deg = {k: np.degrees(np.arccos(np.clip(np.abs(np.einsum("si,si->s", np.array([n for n, _ in planes]), sub["T_cp"][:, :3, 0])), 0, 1)))
+                   for k, (_, planes, sub) in ((k, fits[k, "front"]) for k in sets)}
+    out["front_plane_vs_x_deg"] = {k: {"n": int(len(v)), "within_5deg": int(np.sum(v < 5)), "median": float(np.median(v))}
+                                   for k, v in plane_x_deg.items()}
     for ga, mi in itertools.product(*FRONT_GRID.values()):
         cfg = replace(blend_cfg, front_guard_deg=ga, front_min_inliers=mi)
         r = {"front_guard_deg": ga, "front_min_inliers": mi}
@@ -553,7 +563,9 @@ def post_grid(per_class_train: int = 250) -> tuple:
                           f"{' **chosen**' if r is fbest else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} |")
     md.append(f"**Drawer front snap** (safag/post.py step 3; {base_cfg.front_class}'s mean rotation error, deg, on the chosen "
               "blend's poses). Chosen: the lowest train_seen mean. Before the snap: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ".\n\n"
+              + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ". The RANSAC plane's normal within 5 deg of the "
+              "true pull axis x: " + ", ".join(f"{k} {v['within_5deg']} of {v['n']} (median {v['median']:.1f} deg)"
+                                               for k, v in out["front_plane_vs_x_deg"].items()) + ".\n\n"
               "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
     # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (train_seen + probe_doors)
     from safag.train import _probe_set, hinge_samples

@@ -20,10 +20,10 @@ only ``n_points`` of them).
 
 3. **Drawer front.** A drawer's cloud holds its front and, when it is open, its tray, so the whole
    cloud is not flat and step 1 barely moves it. The front is its largest plane: a RANSAC plane's
-   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 86 of 100 train_seen drawers
-   (median 0.1 deg); in most of the others it is the tray's floor or the top. Where that plane holds at least ``front_min_inliers`` of the
-   points and is more than ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's
-   floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
+   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 214 of 250 train_seen drawers
+   (median 0.1 deg; bench_safag.py --post-grid); the others are other faces, such as the tray's
+   floor. Where that plane holds at least ``front_min_inliers`` of the points and is more than
+   ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
    it), by the smallest rotation.
 
 ``PostConfig`` also holds the point-subset ensemble's size (safag/ensemble.py), which runs before
