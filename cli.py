@@ -364,24 +364,30 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
 @model_app.command("data")
 @user_errors
 def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder for the .npz sets."),
-               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, probe_doors (default all)."),
+               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, test_seen_oblique, test_unseen_oblique, probe_doors (default all)."),
                per_class: Optional[int] = typer.Option(None, help="Override samples per class (default: the fixed sets')."),
+               seed: Optional[int] = typer.Option(None, help="Override the sets' seed."),
+               max_view_deg: Optional[float] = typer.Option(None, help="Override the view range's upper end (deg off the part's outward axis)."),
+               min_view_deg: Optional[float] = typer.Option(None, help="Override the view range's lower end."),
                n_points: int = typer.Option(1024, help="Points stored per sample.")):
     """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches."""
+    from dataclasses import replace
+
     from tqdm import tqdm
 
     from core.gapart import CLASS_NAMES
-    from safag.data import SETS, DataConfig, generate, save_npz
+    from safag.data import SETS, generate, save_npz
 
     for name in sets or list(SETS):
         if name not in SETS:
             from core.errors import ToolkitError
             raise ToolkitError(f"unknown set {name!r}; choose from {', '.join(SETS)}")
-        n, split, seed, *classes = SETS[name]
-        n = per_class or n
-        classes = classes[0] if classes else CLASS_NAMES
-        with tqdm(total=len(classes) * n, desc=name, unit="sample") as bar:
-            d = generate(n, split, seed, DataConfig(n_points=n_points), classes=classes,
+        overrides = {k: v for k, v in (("per_class", per_class), ("seed", seed), ("max_view_deg", max_view_deg),
+                                       ("min_view_deg", min_view_deg)) if v is not None}
+        spec = replace(SETS[name], **overrides)
+        classes, cfg = spec.classes or CLASS_NAMES, spec.data_config(n_points)  # a bad range fails here
+        with tqdm(total=len(classes) * spec.per_class, desc=name, unit="sample") as bar:
+            d = generate(spec.per_class, spec.split, spec.seed, cfg, classes=classes,
                          progress=lambda k, tot: (setattr(bar, "n", k), bar.refresh()))
         save_npz(out / f"{name}.npz", d)
         typer.echo(f"{name}: {len(d['cls'])} samples -> {out / (name + '.npz')}")
@@ -391,7 +397,8 @@ def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder fo
 @user_errors
 def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint (default: the bundled one)."),
                split: str = typer.Option("seen", help="seen or unseen."),
-               data: Optional[Path] = typer.Option(None, help="Test set .npz (default runs/safag_data/test_SPLIT.npz)."),
+               oblique: bool = typer.Option(False, help="The split's oblique views (65 to 88 deg off the part's outward axis)."),
+               data: Optional[Path] = typer.Option(None, help="Test set .npz (default runs/safag_data/test_SPLIT[_oblique].npz)."),
                json_out: Optional[Path] = typer.Option(None, "--json", help="Write the table as JSON here."),
                baseline: bool = typer.Option(True, help="Also score the OBB baseline."),
                threads: int = typer.Option(1, help="torch threads (1 is fastest on a shared 2-core machine).")):
@@ -402,7 +409,7 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
     from safag import evaluate
 
     torch.set_num_threads(threads)
-    res = evaluate.run(checkpoint, data, split, baseline=baseline)
+    res = evaluate.run(checkpoint, data, split, baseline=baseline, oblique=oblique)
     typer.echo(evaluate.format_table(res["safag"], f"SAFAG, {split} split ({res['data']})"))
     if baseline:
         typer.echo("")

@@ -42,6 +42,11 @@ def _subset(data: dict, per_class: int) -> dict:
     return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
 
 
+# the front views (0 to 65 deg off the part's outward axis, the first training stages' range) and the
+# oblique ones (65 to 88 deg, as an orbiting scan sees parts), per split
+TEST_SETS = (("seen", False), ("unseen", False), ("seen", True), ("unseen", True))
+
+
 def main_tables(per_class: int, seconds: float) -> tuple:
     from dataclasses import replace
 
@@ -54,8 +59,9 @@ def main_tables(per_class: int, seconds: float) -> tuple:
 
     model, ck = load_checkpoint()
     md, out = [], {"checkpoint_meta": ck.get("meta", {}), "config": ck["config"]}
-    for split in ("seen", "unseen"):
-        data = _subset(load_npz(default_test_path(split)), per_class)
+    for split, oblique in TEST_SETS:
+        data = _subset(load_npz(default_test_path(split, oblique)), per_class)
+        split = f"{split}_oblique" if oblique else split
         t0 = time.perf_counter()
         T, axis = evaluate.predict_dataset(model, data)
         res = evaluate.score(T, data, axis)
@@ -190,6 +196,39 @@ def curve(paths, per_class: int) -> tuple:
           "| checkpoint | step | train (h) | rot seen (deg) | rot unseen (deg) | trans seen (cm) | trans unseen (cm) |\n"
           "|---|---|---|---|---|---|---|\n" + "\n".join(rows))
     return md, {"points": data}
+
+
+def compare(paths) -> tuple:
+    """The bundled checkpoint and each of ``paths``, every one with its own inference steps (ensemble,
+    post-steps, hinge probe), on the four test sets (TEST_SETS, in full): rotation error per class."""
+    from core.gapart import CLASS_NAMES
+    from safag import evaluate
+    from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_checkpoint
+    from safag.data import default_test_path, load_npz
+
+    paths = [DEFAULT_CHECKPOINT, *paths]
+    sets = {(f"{s}_oblique" if o else s): load_npz(default_test_path(s, o)) for s, o in TEST_SETS}
+    res, meta = {}, {}
+    for p in paths:
+        model, _ = load_checkpoint(p)
+        m = read_checkpoint(p).get("meta", {})
+        meta[str(p)] = {"data": m.get("data"), "steps": m.get("steps"), "total_train_time_s": m.get("total_train_time_s")}
+        res[str(p)] = {}
+        for k, d in sets.items():
+            T, _ = evaluate.predict_dataset(model, d)
+            res[str(p)][k] = evaluate.score(T, d)
+    md = ["Each checkpoint with its own inference steps; rotation error (deg) per class, full test sets. "
+          "Checkpoints: " + "; ".join(f"`{p}` (last stage trained on {Path(v['data'] or '?').stem}, {v['steps']} steps)"
+                                       for p, v in meta.items()) + "."]
+    for k in sets:
+        head = "| class | " + " | ".join(f"`{Path(p).parent.name}/{Path(p).name}`" for p in res) + " |"
+        rows = [f"| {c} | " + " | ".join(f"{res[p][k]['per_class'][c]['rot_err_deg']:.2f}" for p in res) + " |"
+                for c in CLASS_NAMES if c in res[str(paths[0])][k]["per_class"]]
+        rows.append("| **mean** | " + " | ".join(f"{res[p][k]['mean']['rot_err_deg']:.2f}" for p in res) + " |")
+        md.append(f"**{k}**\n\n{head}\n|---|" + "---|" * len(res) + "\n" + "\n".join(rows))
+    return "\n\n".join(md), {"meta": meta, "rot_err_deg": {p: {k: {c: v["rot_err_deg"] for c, v in r["per_class"].items()}
+                                                                   | {"mean": r["mean"]["rot_err_deg"]} for k, r in rs.items()}
+                                                               for p, rs in res.items()}}
 
 
 _MIRROR_SYMS = {"I": (1, 1, 1), "Rx(pi)": (1, -1, -1), "Ry(pi)": (-1, 1, -1), "Rz(pi)": (-1, -1, 1)}
@@ -420,7 +459,7 @@ def _rot_errors(T, data) -> list:
 
 
 def post_grid(per_class_train: int = 250) -> tuple:
-    """How the inference settings (safag/post.py PostConfig) were chosen, all on train_seen, with the
+    """How the inference settings (safag/post.py PostConfig) were chosen, all on the checkpoint's training set (its last stage's), with the
     test splits shown beside (not used):
 
     1. The ensemble size ``subsets`` (safag/ensemble.py): the lowest train mean of SUBSETS_GRID (its
@@ -432,7 +471,7 @@ def post_grid(per_class_train: int = 250) -> tuple:
        the fit that pixel sampling does not bias (safag.post.pixel_area_weights).
     3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID): the lowest train
        mean of the drawers, on the chosen blend's poses.
-    4. The hinge probe's C by 5-fold cross-validation on train_seen's doors."""
+    4. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
     import itertools
     from dataclasses import replace
 
@@ -447,8 +486,10 @@ def post_grid(per_class_train: int = 250) -> tuple:
     from safag.post import (PostConfig, blend_toward_normal, dominant_plane, front_snap, hinge_features,
                             logistic_regression, pixel_area_weights, plane_normal)
 
-    model, _ = load_checkpoint()
-    sets = {"train_seen": _subset(load_npz(DATA_DIR / "train_seen.npz"), per_class_train),
+    model, ck = load_checkpoint()
+    train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
+    tn = train_path.stem
+    sets = {"train": _subset(load_npz(train_path), per_class_train),
             "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen"))}
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
     # the network on the largest ensemble's draws once; a smaller ensemble is a prefix of them
@@ -460,10 +501,10 @@ def post_grid(per_class_train: int = 250) -> tuple:
         draws[k] = T.reshape(len(dr), -1, 4, 4)
     ens = {m: {k: np.stack([medoid_pose(draws[k][:m, i], names[k][i])[0] for i in range(len(names[k]))])
                for k in sets} for m in SUBSETS_GRID}
-    tr = sets["train_seen"]
-    ens_err = {m: _rot_errors(ens[m]["train_seen"], tr) for m in SUBSETS_GRID}
+    tr = sets["train"]
+    ens_err = {m: _rot_errors(ens[m]["train"], tr) for m in SUBSETS_GRID}
     ens_score = {m: {k: evaluate.score(ens[m][k], d)["mean"]["rot_err_deg"] for k, d in sets.items()} for m in SUBSETS_GRID}
-    m_best = min(SUBSETS_GRID, key=lambda m: ens_score[m]["train_seen"])
+    m_best = min(SUBSETS_GRID, key=lambda m: ens_score[m]["train"])
     ens_diff = {m: _class_balanced_diff(ens_err[m], ens_err[m_best], tr["cls"]) for m in SUBSETS_GRID}
     subsets = m_best
     raw = ens[subsets]
@@ -472,7 +513,7 @@ def post_grid(per_class_train: int = 250) -> tuple:
     # how much one draw's choice of points moves the mean: each of the kmax draws alone
     out["single_draws"] = {k: [evaluate.score(draws[k][j], d)["mean"]["rot_err_deg"] for j in range(len(draws[k]))]
                            for k, d in sets.items()}
-    ens_rows = [f"| {m} | {ens_score[m]['train_seen']:.2f}{' **chosen**' if m == subsets else ''} | "
+    ens_rows = [f"| {m} | {ens_score[m]['train']:.2f}{' **chosen**' if m == subsets else ''} | "
                 f"{ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | {ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} |"
                 for m in SUBSETS_GRID]
     base_cfg = replace(PostConfig(), subsets=subsets)
@@ -503,32 +544,32 @@ def post_grid(per_class_train: int = 250) -> tuple:
         out["grid"].append(r)
     base = ens_score[subsets]
     best = {w: min((r for r in out["grid"] if r["normal_weighting"] == w and np.isfinite(r["flatness_scale"])),
-                   key=lambda r: r["train_seen"]["mean"]) for w in POST_GRID["normal_weighting"]}
-    err = {w: _rot_errors(blended(replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False), "train_seen"), tr)
+                   key=lambda r: r["train"]["mean"]) for w in POST_GRID["normal_weighting"]}
+    err = {w: _rot_errors(blended(replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False), "train"), tr)
            for w, r in best.items()}
     diff, se = _class_balanced_diff(err["area"], err["none"], tr["cls"])
     chosen = best["area"] if abs(diff) < 2 * se or diff < 0 else best["none"]
     out["chosen"] = {"subsets": subsets, **{k: chosen[k] for k in POST_GRID}}
     out["weighting_diff_train"] = {"area_minus_none_deg": diff, "standard_error_deg": se}
-    for r in sorted(out["grid"], key=lambda r: r["train_seen"]["mean"]):
+    for r in sorted(out["grid"], key=lambda r: r["train"]["mean"]):
         mark = " **chosen**" if r is chosen else (" (best plain)" if r is best["none"] else (" (best area)" if r is best["area"] else ""))
         rows.append(f"| {r['normal_weighting']} | {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | "
-                    f"{r['train_seen']['mean']:.2f}{mark} | {r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | "
-                    f"{r['train_seen']['slider_lid']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
+                    f"{r['train']['mean']:.2f}{mark} | {r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | "
+                    f"{r['train']['slider_lid']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
     md = ["**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; mean rotation error over the 9 "
-          "classes, deg). Chosen: the lowest train_seen mean; the difference to it is paired and class-balanced, with "
+          f"classes, deg). Chosen: the lowest {tn} mean; the difference to it is paired and class-balanced, with "
           "its standard error. The test columns are shown, not used.\n\n"
-          "| subsets | train_seen | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows)
+          f"| subsets | {tn} | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows)
           + "\n\nEach disjoint draw alone (mean rotation error, deg): "
           + "; ".join(f"{k} " + " / ".join(f"{v:.2f}" for v in vs) for k, vs in out["single_draws"].items()) + ".",
           f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step off; mean rotation error over the 9 classes, deg). Per weighting, "
-          "the lowest train_seen mean among finite flatness scales; between the weightings, the lower train mean "
+          f"the lowest {tn} mean among finite flatness scales; between the weightings, the lower train mean "
           "unless they differ by less than two standard errors of the paired class-balanced difference, a tie going "
           "to area weighting (unbiased under pixel sampling). The test columns are shown, not used. Before the blend: "
           + ", ".join(f"{k} {v:.2f}" for k, v in base.items()) + f" (slider_lid is class {lid + 1}).\n\n"
-          f"Best area-weighted minus best plain on train_seen: {diff:+.3f} deg (standard error {se:.3f}): "
+          f"Best area-weighted minus best plain on {tn}: {diff:+.3f} deg (standard error {se:.3f}): "
           + ("a tie" if abs(diff) < 2 * se else "significant") + f"; chosen: {chosen['normal_weighting']}.\n\n"
-          "| weighting | flatness_scale | power | max angle | train_seen | test_seen | test_unseen | slider_lid train | slider_lid seen | slider_lid unseen |\n"
+          f"| weighting | flatness_scale | power | max angle | {tn} | test_seen | test_unseen | slider_lid train | slider_lid seen | slider_lid unseen |\n"
           "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
     # drawer front snap on the chosen blend's poses
     blend_cfg = replace(base_cfg, **{k: chosen[k] for k in POST_GRID}, hinge_side=False)
@@ -556,21 +597,21 @@ def post_grid(per_class_train: int = 250) -> tuple:
                 T2[j, :3, :3] = front_snap(T[j, :3, :3], nrm, share, cfg)
             r[k] = float(np.mean(_rot_errors(T2, sub)))
         out["front_grid"].append(r)
-    fbest = min(out["front_grid"], key=lambda r: r["train_seen"])
+    fbest = min(out["front_grid"], key=lambda r: r["train"])
     out["chosen"].update({k: fbest[k] for k in FRONT_GRID})
-    for r in sorted(out["front_grid"], key=lambda r: r["train_seen"]):
-        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train_seen']:.2f}"
+    for r in sorted(out["front_grid"], key=lambda r: r["train"]):
+        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train']:.2f}"
                           f"{' **chosen**' if r is fbest else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} |")
     md.append(f"**Drawer front snap** (safag/post.py step 3; {base_cfg.front_class}'s mean rotation error, deg, on the chosen "
-              "blend's poses). Chosen: the lowest train_seen mean. Before the snap: "
+              f"blend's poses). Chosen: the lowest {tn} mean. Before the snap: "
               + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ". The RANSAC plane's normal within 5 deg of the "
               "true pull axis x: " + ", ".join(f"{k} {v['within_5deg']} of {v['n']} (median {v['median']:.1f} deg)"
                                                for k, v in out["front_plane_vs_x_deg"].items()) + ".\n\n"
-              "| guard (deg) | min inlier share | train_seen | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
-    # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (train_seen + probe_doors)
+              f"| guard (deg) | min inlier share | {tn} | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
+    # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's and probe_doors')
     from safag.train import _probe_set, hinge_samples
 
-    pts, R = hinge_samples(tr, base_cfg, _probe_set(DATA_DIR / "train_seen.npz"))
+    pts, R = hinge_samples(tr, base_cfg, _probe_set(train_path))
     X, F = (np.array(v) for v in zip(*[hinge_features(p) for p in pts]))
     y = np.einsum("si,si->s", R[:, :, 1], F[:, :, 1]) > 0
     fold = np.arange(len(y)) % 5
@@ -588,7 +629,7 @@ def post_grid(per_class_train: int = 250) -> tuple:
     curve = {n: cv_accuracy(best_C, n) for n in (200, 500, 1000) if n < 0.8 * len(y)}
     out["hinge_probe_cv"], out["hinge_probe_curve"] = cv, curve
     md.append(f"**Hinge probe** (logistic regression on safag.post.hinge_features): 5-fold cross-validated hinge-side "
-              f"accuracy on the {len(y)} doors it is fitted on (train_seen's and probe_doors') by L2 strength C: "
+              f"accuracy on the {len(y)} doors it is fitted on ({tn}'s and probe_doors') by L2 strength C: "
               + ", ".join(f"C = {C:g}: {100 * a:.1f}%" for C, a in cv.items()) + f". Chosen: C = {best_C:g}. "
               "Fitted on fewer doors (same folds, C chosen): "
               + ", ".join(f"{n}: {100 * a:.1f}%" for n, a in curve.items()) + ".")
@@ -604,9 +645,10 @@ def main():
                     + ", ".join(f"{i} = {n}" for i, (n, _) in enumerate(ABLATIONS)))
     ap.add_argument("--merge", action="store_true", help="keep earlier ablation rows of the same budget")
     ap.add_argument("--curve", nargs="*", default=[], help="training checkpoints to score (error vs steps)")
+    ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to score beside the bundled one on all four test sets")
     ap.add_argument("--skip-tables", action="store_true")
     ap.add_argument("--diagnose", nargs="*", default=[], help="checkpoints to diagnose on the classes losing to the baseline")
-    ap.add_argument("--post-grid", action="store_true", help="how the post-steps' settings were chosen (train_seen)")
+    ap.add_argument("--post-grid", action="store_true", help="how the post-steps' settings were chosen (on the checkpoint's training set)")
     args = ap.parse_args()
     import torch
 
@@ -619,6 +661,11 @@ def main():
     if args.curve:
         md, data = curve(args.curve, 10)
         print(write_result("safag_curve", "SAFAG bundled run: error vs training steps", md, data))
+    if args.compare:
+        t1 = time.perf_counter()
+        md, data = compare(args.compare)
+        md += f"\n\nComparison runtime {time.perf_counter() - t1:.0f} s."
+        print(write_result("safag_compare", "SAFAG: other checkpoints against the bundled one (front and oblique views)", md, data))
     if args.diagnose:
         t1 = time.perf_counter()
         md, data = diagnose(args.diagnose)

@@ -42,9 +42,14 @@ class DataConfig:
     crop_px: int = 192                  # rendered window around the part
     distance_m: tuple = (0.35, 0.85)    # camera distance to the part centre
     max_view_deg: float = 65.0          # view direction within this angle of the part's outward axis
+    min_view_deg: float = 0.0           # ... and at least this far from it (an oblique-view set)
     max_depth_error_m: float = 0.02     # part pixels whose noisy depth is further off are dropped
     min_points: int = 64                # fewer valid part pixels: draw another view
     views_per_scene: int = 2
+
+    def __post_init__(self):
+        if not 0.0 <= self.min_view_deg < self.max_view_deg <= 180.0:
+            raise ToolkitError(f"view range {self.min_view_deg}..{self.max_view_deg} deg: need 0 <= min < max <= 180")
 
 
 def split_of(cls: str, family: str, host: str) -> str:
@@ -73,7 +78,7 @@ def _random_view(rng, p_center_w, z_part_w, cfg: DataConfig) -> np.ndarray:
     for _ in range(50):
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
-        if np.degrees(np.arccos(np.clip(d @ z_part_w, -1, 1))) > cfg.max_view_deg:
+        if not cfg.min_view_deg <= np.degrees(np.arccos(np.clip(d @ z_part_w, -1, 1))) <= cfg.max_view_deg:
             continue
         eye = p_center_w + d * rng.uniform(*cfg.distance_m)
         if eye[2] < 0.05:  # keep the camera above the table top
@@ -187,11 +192,31 @@ def load_npz(path) -> dict:
 
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "runs" / "safag_data"
-# the fixed sets (samples per class, split, seed[, classes]): what `model data` writes and the model
-# card reports. probe_doors: extra seen doors for the hinge-side probe (safag/post.py), which the
-# training set's 250 leave short (its accuracy still rises up to ~1000 doors, docs/model.md)
-SETS = {"train_seen": (250, "seen", 7), "test_seen": (40, "seen", 101), "test_unseen": (40, "unseen", 202),
-        "probe_doors": (1750, "seen", 13, ("hinge_door",))}
+
+
+@dataclass(frozen=True)
+class DataSet:
+    """One fixed set that `model data` writes and the model card reports."""
+    per_class: int                      # samples of each class
+    split: str                          # seen or unseen
+    seed: int
+    classes: tuple | None = None        # None: all nine
+    max_view_deg: float = 65.0          # DataConfig's view range about the part's outward axis
+    min_view_deg: float = 0.0
+
+    def data_config(self, n_points: int = 1024) -> DataConfig:
+        return DataConfig(n_points=n_points, max_view_deg=self.max_view_deg, min_view_deg=self.min_view_deg)
+
+
+# the *_oblique test sets: a scan that orbits an object sees most of its parts far off their axis (the
+# eval benchmark's drawers at a median 75 deg, benchmarks/bench_eval.py), so these hold only the views
+# the training set never shows (65 to 88 deg). probe_doors: extra doors for the hinge-side probe
+# (safag/post.py), which the training set's 250 leave short (its accuracy still rises up to ~1000 doors)
+OBLIQUE_VIEW_DEG = (65.0, 88.0)
+SETS = {"train_seen": DataSet(250, "seen", 7), "test_seen": DataSet(40, "seen", 101), "test_unseen": DataSet(40, "unseen", 202),
+        "test_seen_oblique": DataSet(40, "seen", 303, min_view_deg=OBLIQUE_VIEW_DEG[0], max_view_deg=OBLIQUE_VIEW_DEG[1]),
+        "test_unseen_oblique": DataSet(40, "unseen", 404, min_view_deg=OBLIQUE_VIEW_DEG[0], max_view_deg=OBLIQUE_VIEW_DEG[1]),
+        "probe_doors": DataSet(1750, "seen", 13, ("hinge_door",))}
 PROBE_SET = "probe_doors"
 
 
@@ -200,7 +225,9 @@ def probe_path(train_path) -> Path:
     return Path(train_path).parent / f"{PROBE_SET}.npz"
 
 
-def default_test_path(split: str) -> Path:
+def default_test_path(split: str, oblique: bool = False) -> Path:
+    """The fixed test set of ``split``: its front views (0 to 65 deg), or with ``oblique`` its
+    oblique views (65 to 88 deg)."""
     if split not in SPLITS:
         raise ToolkitError(f"unknown split {split!r}; choose one of {SPLITS}")
-    return DATA_DIR / f"test_{split}.npz"
+    return DATA_DIR / f"test_{split}{'_oblique' if oblique else ''}.npz"

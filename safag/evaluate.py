@@ -91,12 +91,14 @@ def format_table(res: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
-def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = True, speed: bool = True) -> dict:
-    """Load the checkpoint and the split's test set; score SAFAG (and the OBB baseline)."""
+def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = True, speed: bool = True,
+        oblique: bool = False) -> dict:
+    """Load the checkpoint and the split's test set (its oblique views with ``oblique``); score SAFAG
+    (and the OBB baseline)."""
     from .checkpoint import load_checkpoint
     from .data import default_test_path, load_npz
 
-    path = data_path or default_test_path(split)  # a bad split fails before anything loads
+    path = data_path or default_test_path(split, oblique)  # a bad split fails before anything loads
     model, ck = load_checkpoint(checkpoint)  # then a bad checkpoint, before the (cached) test set
     data = load_npz(path)
     t0 = time.perf_counter()

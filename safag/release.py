@@ -29,7 +29,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     model, ck = load_checkpoint(run_dir / "safag.pt")
     cfg_run = json.loads((run_dir / "config.json").read_text())
     meta = {**ck.get("meta", {}), "command": command or "see MODEL_CARD.md", "machine": machine or machine_info(),
-            "python": platform.python_version(), "data_sets": {k: list(v) for k, v in SETS.items()}}
+            "python": platform.python_version(), "data_sets": {k: config_dict(v) for k, v in SETS.items()}}
     if cfg_run.get("init"):  # a fine-tuning run: keep the first stage's record, count its time too
         from .checkpoint import read_checkpoint
 
@@ -42,8 +42,9 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     T, axis = evaluate.predict_dataset(model, fixed)
     fm = evaluate.score(T, fixed, axis)["mean"]
     tables = {}
-    for split in ("seen", "unseen"):
-        data = load_npz(default_test_path(split))
+    for split, oblique in (("seen", False), ("unseen", False), ("seen", True), ("unseen", True)):
+        data = load_npz(default_test_path(split, oblique))
+        split = f"{split}_oblique" if oblique else split
         T, axis = evaluate.predict_dataset(model, data)
         tables[split] = {"safag": evaluate.score(T, data, axis), "obb_baseline": evaluate.score(evaluate.baseline_dataset(data), data),
                          "network_only": evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)}
@@ -63,7 +64,7 @@ def chain_stages(meta: dict, init_path, first: dict) -> dict:
     earlier stages kept (``first`` may itself be fine-tuned: its own chain stays) and the total
     training time of all stages."""
     init = {"checkpoint": str(init_path), "steps": first.get("steps"), "train_time_s": first.get("train_time_s", 0),
-            "train": first.get("train"), "command": first.get("command"), "init": first.get("init")}
+            "train": first.get("train"), "data": first.get("data"), "command": first.get("command"), "init": first.get("init")}
     before = first.get("total_train_time_s") or first.get("train_time_s") or 0
     return {**meta, "init": init, "total_train_time_s": round(meta.get("train_time_s", 0) + before, 1)}
 
@@ -72,12 +73,24 @@ def _stage_lines(meta: dict) -> list:
     """The earlier stages of a fine-tuned checkpoint (newest first) and the total training time."""
     lines, st = [], meta.get("init")
     while st:
+        data = f", on {Path(st['data']).stem}" if st.get("data") else ""
         lines.append(f"- {'Started' if not lines else 'which started'} from `{st['checkpoint']}` ({st['steps']} steps, "
-                     f"{(st.get('train_time_s') or 0) / 3600:.2f} h, its own recipe {st['train']})")
+                     f"{(st.get('train_time_s') or 0) / 3600:.2f} h{data}, its own recipe {st['train']})")
         st = st.get("init")
     if lines:
         lines.append(f"- Total training time of all stages: {meta['total_train_time_s'] / 3600:.2f} h")
     return lines
+
+
+def _data_sets(sets: dict) -> str:
+    """The fixed sets of safag.data.SETS as the card states them (older cards stored lists)."""
+    def one(name, v):
+        if not isinstance(v, dict):
+            return f"{name} {v}"
+        classes = f" {', '.join(v['classes'])} only" if v.get("classes") else ""
+        return (f"{name} {v['per_class']} per class, {v['split']}, seed {v['seed']}, views "
+                f"{v['min_view_deg']:g}-{v['max_view_deg']:g} deg{classes}")
+    return "; ".join(one(k, v) for k, v in sets.items())
 
 
 def render(card: dict) -> str:
@@ -98,22 +111,24 @@ def render(card: dict) -> str:
         + (f", new modules at {t['new_module_lr_scale']} x lr" if t.get("new_module_lr_scale", 1.0) != 1.0 else "")
         + f"), seed {t['seed']}",
         *_stage_lines(meta),
-        f"- Data: `python cli.py model data` (fixed seeds, per class / split / seed: {meta.get('data_sets')}); "
-        "trained on train_seen only",
+        f"- Data: `python cli.py model data` (fixed seeds: {_data_sets(meta.get('data_sets') or {})}); "
+        f"this stage trained on {Path(meta.get('data', 'train_seen')).stem} (seen parts only)",
         f"- Network: N = {m['n_points']} points, widths {m['widths']}, M = {m['n_neighbors']}, supports {m['support_num']}, "
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
         f"- Inference steps (the point-subset ensemble, safag/ensemble.py, and the post-steps, safag/post.py; settings "
-        "chosen on train_seen by `benchmarks/bench_safag.py --post-grid`): "
-        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (train_seen's and probe_doors') "
+        f"chosen on {Path(meta.get('data', 'train_seen')).stem} by `benchmarks/bench_safag.py --post-grid`): "
+        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (the training set's and probe_doors') "
         f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
         "reduced CPU configuration (N = 256, half widths, 3 supports) so that it trains in the session's time on a",
         "shared 2-core CPU. The same code trains the full configuration (`SafagConfig()` defaults, `--device cuda`);",
         "the CUDA path was not run in this session (no GPU was available).", "",
-        "## Test tables (synthetic splits, `python cli.py model test --split seen|unseen`)", "",
+        "## Test tables (synthetic splits, `python cli.py model test --split seen|unseen [--oblique]`)", "",
+        "seen and unseen: views within 65 deg of the part's outward axis, as in training; *_oblique: views 65 to "
+        "88 deg off it, which the network never saw in training (an orbiting scan sees most parts so).", "",
     ]
     for split, res in card["tables"].items():
         lines += [format_table(res["safag"], f"SAFAG, {split}"), "", format_table(res["obb_baseline"], f"OBB baseline, {split}"), ""]

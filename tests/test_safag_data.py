@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from core.errors import ToolkitError
 from core.gapart import CLASS_NAMES
-from safag.data import UNSEEN_FAMILY, UNSEEN_HOST, DataConfig, generate, load_npz, save_npz, split_of
+from safag.data import SETS, UNSEEN_FAMILY, UNSEEN_HOST, DataConfig, generate, load_npz, outward_axis, save_npz, split_of
 from safag.gapartnet import read_folder, read_sample, umeyama
 
 
@@ -30,6 +30,24 @@ def test_samples_lie_in_their_true_part_box(seen):
         # a drawer is seen from the front: its pull direction x points to the camera (not its z, up)
         if CLASS_NAMES[c] == "slider_drawer":
             assert T[:3, 0] @ (-T[:3, 3]) / np.linalg.norm(T[:3, 3]) > np.cos(np.radians(70)), "slider_drawer"
+
+
+def _view_angle_deg(data) -> np.ndarray:
+    """Angle between each sample's direction to the camera and its part's outward axis: the camera
+    looks from the part's origin plus that direction, so in the camera frame the direction is -t_cp."""
+    t = data["T_cp"][:, :3, 3]
+    axes = np.stack([T[:3, outward_axis(CLASS_NAMES[c])] for T, c in zip(data["T_cp"], data["cls"])])
+    return np.degrees(np.arccos(np.einsum("si,si->s", -t, axes) / np.linalg.norm(t, axis=1)))
+
+
+def test_view_range_of_front_and_oblique_sets(seen):
+    assert np.all(_view_angle_deg(seen) <= 65.0 + 1e-6)
+    spec = SETS["test_seen_oblique"]
+    obl = generate(1, "seen", seed=12, cfg=spec.data_config(n_points=64))
+    ang = _view_angle_deg(obl)
+    # every class still renders (min_points visible) at 65 to 88 deg, and only there
+    assert sorted(obl["cls"].tolist()) == list(range(9))
+    assert np.all((ang >= spec.min_view_deg - 1e-6) & (ang <= spec.max_view_deg + 1e-6)), ang
 
 
 def test_wrong_truth_fails_the_box_check(seen):

@@ -101,12 +101,14 @@ def test_release_records_every_stage_and_the_total_time():
     (newest first) and the total time of all of them."""
     from safag.release import _stage_lines, chain_stages
 
-    m1 = {"steps": 10, "train_time_s": 3600.0, "train": {"lr": 1}}
-    m2 = chain_stages({"steps": 20, "train_time_s": 1800.0, "train": {"lr": 2}}, "a.pt", m1)
+    m1 = {"steps": 10, "train_time_s": 3600.0, "train": {"lr": 1}, "data": "runs/safag_data/train_seen.npz"}
+    m2 = chain_stages({"steps": 20, "train_time_s": 1800.0, "train": {"lr": 2}, "data": "runs/safag_data/train_wide.npz"}, "a.pt", m1)
     m3 = chain_stages({"steps": 30, "train_time_s": 900.0, "train": {"lr": 3}}, "b.pt", m2)
     assert m2["total_train_time_s"] == 5400.0 and m3["total_train_time_s"] == 6300.0
     lines = _stage_lines(m3)
-    assert len(lines) == 3 and "`b.pt` (20 steps, 0.50 h" in lines[0] and "`a.pt` (10 steps, 1.00 h" in lines[1]
+    # each stage names the set it trained on (the last stages may see wider views than the first)
+    assert len(lines) == 3 and "`b.pt` (20 steps, 0.50 h, on train_wide" in lines[0]
+    assert "`a.pt` (10 steps, 1.00 h, on train_seen" in lines[1]
     assert lines[2].endswith("1.75 h")
     # a start that is not fine-tuned itself: one earlier stage
     assert len(_stage_lines(m2)) == 2
@@ -165,3 +167,22 @@ def test_cli_bad_input(tmp_path):
     assert r.exit_code == 1 and "widthz" in r.output
     r = CliRunner().invoke(app, ["model", "test", "--split", "sideways"])
     assert r.exit_code == 1 and "unknown split" in r.output
+
+
+def test_cli_data_overrides(tmp_path):
+    """`model data` writes a fixed set with its seed and view range overridden, and refuses an
+    impossible range before writing anything."""
+    from cli import app
+    from core.gapart import CLASS_NAMES
+    from safag.data import load_npz, outward_axis
+
+    r = CliRunner().invoke(app, ["model", "data", "--set", "test_seen", "--per-class", "1", "--seed", "3",
+                                 "--min-view-deg", "70", "--max-view-deg", "85", "--n-points", "64", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    d = load_npz(tmp_path / "test_seen.npz")
+    assert d["points"].shape == (9, 64, 3)
+    cos = [T[:3, outward_axis(CLASS_NAMES[c])] @ -T[:3, 3] / np.linalg.norm(T[:3, 3]) for T, c in zip(d["T_cp"], d["cls"])]
+    assert np.all((np.degrees(np.arccos(cos)) >= 70 - 1e-6) & (np.degrees(np.arccos(cos)) <= 85 + 1e-6))
+    r = CliRunner().invoke(app, ["model", "data", "--set", "test_unseen", "--min-view-deg", "70", "--max-view-deg", "60",
+                                 "--out", str(tmp_path)])
+    assert r.exit_code == 1 and "view range" in r.output and not (tmp_path / "test_unseen.npz").exists()
