@@ -77,6 +77,64 @@ def pooled(results: list[dict], key: str) -> dict:
     return summarize_scores(rows, missing)
 
 
+def _deg(v) -> str:
+    return "" if v is None else f"{v:.2f}"
+
+
+FRONT_VIEW_DEG = 65.0  # the first training stages' view range (safag/data.py)
+
+
+def view_angle_split(results: list[dict], work: Path) -> dict:
+    """Per class: the median view angle of the scored part-frames (between the label's outward axis,
+    safag.data.outward_axis, and the direction to the camera) and the mean rotation error vs labels
+    of the frames within FRONT_VIEW_DEG and beyond it."""
+    import eval as evaluation
+    from core.session import Session
+    from safag.data import outward_axis
+
+    per: dict = {}
+    for r in results:
+        labels = evaluation.load_labels(Session.load(work / r["tag"]))
+        T = {(n, int(f["index"])): np.asarray(f["T_cp"], float) for n, lab in labels.items() for f in lab["frames"]}
+        for x in r["scores"]["frames"]:
+            G = T[x["part"], x["index"]]
+            cos = G[:3, outward_axis(x["class"])] @ -G[:3, 3] / np.linalg.norm(G[:3, 3])
+            per.setdefault(x["class"], []).append((np.degrees(np.arccos(np.clip(cos, -1, 1))), x["rot_err_deg"]))
+    out = {}
+    for cls, v in per.items():
+        ang, err = np.array(v).T
+        front = ang <= FRONT_VIEW_DEG
+        out[cls] = {"median_view_deg": float(np.median(ang)), "n_front": int(front.sum()), "n_oblique": int((~front).sum()),
+                    "rot_err_front_deg": float(err[front].mean()) if front.any() else None,
+                    "rot_err_oblique_deg": float(err[~front].mean()) if (~front).any() else None}
+    return out
+
+
+def handle_rule_effect(results: list[dict]) -> dict | None:
+    """Doors' scores with and without the eval stage's handle rule, over the sessions it acted in."""
+    from eval.scoring import summarize_scores
+    from safag.scene import DOOR_CLASS
+
+    runs = [r for r in results if r.get("no_handle_rule")]
+    if not runs:
+        return None
+
+    def doors(r, src):
+        return ([{**x, "part": f"{r['tag']}/{x['part']}"} for x in src["frames"] if x["class"] == DOOR_CLASS],
+                [{**x, "part": f"{r['tag']}/{x['part']}"} for x in src["missing"] if x["class"] == DOOR_CLASS])
+
+    out = {}
+    for name, key in (("with", "scores"), ("without", "no_handle_rule")):
+        rows, missing = [], []
+        for r in runs:
+            a, b = doors(r, r[key])
+            rows, missing = rows + a, missing + b
+        out[name] = summarize_scores(rows, missing)["per_class"][DOOR_CLASS]
+    dec = [d for r in runs for d in r["no_handle_rule"]["decisions"]]
+    out.update(sessions=[r["tag"] for r in runs], decided=len(dec), turned=sum(d["turned"] for d in dec))
+    return out
+
+
 def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, checkpoint=None) -> dict:
     from eval.demo import run_demo
     from eval.scoring import score_frames
@@ -97,7 +155,14 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, ch
         tl = truth_labels(s, evaluation.load_labels(s))
         preds = evaluation.read_predictions(work / tag / "eval" / "predictions.json")[1]
         vt["missing"] = score_frames(tl, preds)[1]
-    return {"tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
+    no_rule = None
+    if res["scores"].get("handle_rule"):  # a session where handles set doors' sides: the same eval without
+        import eval as evaluation
+
+        sc = evaluation.run(work / tag, evaluation.EvalConfig(handle_rule=False), checkpoint=checkpoint,
+                            out_dir=work / tag / "eval_no_handle_rule")
+        no_rule = {"frames": sc["frames"], "missing": sc["missing"], "decisions": res["scores"]["handle_rule"]}
+    return {"no_handle_rule": no_rule, "tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
             "stages": [{k: v for k, v in st.items() if k != "result"} for st in res["stages"]],
             "label_errors": {k: v for k, v in (res["label_errors"] or {}).items() if k != "frames"},
             "scores": {"frames": res["scores"]["frames"], "missing": res["scores"]["missing"],
@@ -190,6 +255,22 @@ def main():
             md.append(f"| **{name}** | | {s['rot_err_deg']:.2f} | {t['rot_err_deg']:.2f} | {s['trans_err_cm']:.2f} | "
                       f"{t['trans_err_cm']:.2f} | {100 * s['acc_10deg10cm']:.1f}% | {100 * t['acc_10deg10cm']:.1f}% | "
                       f"{100 * s['acc_5deg5cm']:.1f}% | {100 * t['acc_5deg5cm']:.1f}% |")
+    views = view_angle_split(ok, a.work)
+    md += ["", f"By view angle (between the label's outward axis, z or a drawer's x, and the direction to the camera): "
+           f"the model's mean rotation error vs labels for the part-frames within {FRONT_VIEW_DEG:g} deg (the first "
+           "training stages' range) and beyond it.", "",
+           "| class | median view angle (deg) | part-frames within / beyond | Re within (deg) | Re beyond (deg) |",
+           "|---|---|---|---|---|"]
+    md += [f"| {c} | {v['median_view_deg']:.0f} | {v['n_front']} / {v['n_oblique']} | {_deg(v['rot_err_front_deg'])} | "
+           f"{_deg(v['rot_err_oblique_deg'])} |" for c, v in views.items()]
+    rule = handle_rule_effect(ok)
+    if rule:
+        w, wo = rule["with"], rule["without"]
+        md += ["", f"The eval stage's door handle rule (docs/eval.md) set the hinge side in {rule['decided']} of "
+               f"{wo['n']} door part-frames ({', '.join(rule['sessions'])}) and turned {rule['turned']}: hinge_door "
+               f"vs labels {wo['rot_err_deg']:.2f} deg without it, {w['rot_err_deg']:.2f} with it (10deg10cm "
+               f"{100 * wo['acc_10deg10cm']:.1f}% -> {100 * w['acc_10deg10cm']:.1f}%; median "
+               f"{wo['rot_err_median_deg']:.1f} -> {w['rot_err_median_deg']:.1f} deg)."]
     md += ["", "Labels against the truth, per session (median rotation / translation error over visible frames):", "",
            "| session | parts | label rot median (deg) | label trans median (mm) | flagged part-frames | stages run now (s) |",
            "|---|---|---|---|---|---|"]
@@ -222,7 +303,8 @@ def main():
             md += ["| stage | time (s) |", "|---|---|"] + [f"| {s['name']} | {s['time_s']:.1f} |" for s in demo["stages"]]
             md.append(f"| **total** | **{demo['total_s']:.1f}** |")
     md += ["", f"Benchmark run time {time.perf_counter() - t_all:.0f} s, peak memory {peak_rss_mb():.0f} MB."]
-    data = {"frames": frames, "scale": scale, "seeds": seeds, "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth")}
+    data = {"frames": frames, "scale": scale, "seeds": seeds, "handle_rule": rule, "by_view_angle": views,
+            "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth", "no_handle_rule")}
                                                           for r in results],
             "pooled_vs_labels": {k: v for k, v in lab.items() if k != "per_part"},
             "pooled_vs_truth": {k: v for k, v in tru.items() if k != "per_part"}, "scorer_check": check, "demo": demo}

@@ -31,6 +31,7 @@ class EvalConfig:
     batch_size: int = 32  # parts per model call
     model_subsets: int = 0  # the model's point-subset ensemble (safag/ensemble.py): 0 keeps the checkpoint's own
                             # (4 draws); 1 is about 3x faster and some degrees less accurate (BENCHMARKS.md)
+    handle_rule: bool = True  # a door's hinge side from the handle seen on it in the same frame (safag/scene.py)
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
@@ -125,6 +126,28 @@ def predict_items(items: list[dict], checkpoint, cfg: EvalConfig, progress=None)
     return preds
 
 
+def handle_side_rule(items: list[dict], predictions: dict) -> tuple[dict, list[dict]]:
+    """Each door's hinge side from the handles segmented in the same frame (safag/scene.py).
+    Returns the predictions (a new dict) and one record per decided door-frame:
+    {"part", "index", "handle", "turned"}."""
+    from safag.scene import DOOR_CLASS, HANDLE_CLASSES, door_side_from_handles
+
+    by_frame: dict[int, list] = {}
+    for it in items:
+        by_frame.setdefault(it["index"], []).append(it)
+    out = {name: dict(per) for name, per in predictions.items()}
+    decisions = []
+    for idx, its in sorted(by_frame.items()):
+        handles = [it for it in its if it["class"] in HANDLE_CLASSES]
+        for door in (it for it in its if it["class"] == DOOR_CLASS and handles):
+            centroids = np.array([h["points_c"].mean(0) for h in handles])
+            T, k, turned = door_side_from_handles(out[door["part"]][idx], door["points_c"], centroids)
+            if k is not None:
+                out[door["part"]][idx] = T
+                decisions.append({"part": door["part"], "index": idx, "handle": handles[k]["part"], "turned": turned})
+    return out, decisions
+
+
 def select_gallery(rows: list[dict], n: int) -> list[int]:
     """Up to ``n`` frame indices spread over the scored frames, with flagged frames given up to half."""
     idx = sorted({r["index"] for r in rows})
@@ -192,6 +215,9 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
         preds = predict_items(items, checkpoint, cfg, progress) if items else {}
         method = f"SAFAG ({Path(checkpoint).name if checkpoint else 'bundled checkpoint'})"
         source = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
+        if cfg.handle_rule:
+            preds, source["handle_rule"] = handle_side_rule(items, preds)
+            method += " + door handle rule"
     rows, missing = score_frames(labels, preds)
     scores = {"session": str(session.root), "method": method, **source, "config": config_dict(cfg),
               "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing, "skipped": skipped}

@@ -174,6 +174,10 @@ def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
     o = summ["overall"]
     notes = [f"{o.get('n', 0)} part-frames scored", f"{o.get('n_missing', 0)} without a prediction",
              f"{o.get('n_flagged', 0)} with a flagged label", f"{len(skipped)} skipped (too few segmented points)"]
+    if "handle_rule" in scores:
+        rule = scores["handle_rule"]
+        notes.append(f"door hinge side set by a handle in {len(rule)} part-frames "
+                     f"({sum(r['turned'] for r in rule)} turned)")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title><style>{_CSS}</style>
 <script>{_SCRIPT}</script></head>
