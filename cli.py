@@ -364,7 +364,7 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
 @model_app.command("data")
 @user_errors
 def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder for the .npz sets."),
-               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, test_seen_oblique, test_unseen_oblique, probe_doors (default all)."),
+               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, test_seen_oblique, test_unseen_oblique, train_seen_oblique, probe_doors (default all)."),
                per_class: Optional[int] = typer.Option(None, help="Override samples per class (default: the fixed sets')."),
                seed: Optional[int] = typer.Option(None, help="Override the sets' seed."),
                max_view_deg: Optional[float] = typer.Option(None, help="Override the view range's upper end (deg off the part's outward axis)."),

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import peak_rss_mb, write_result  # noqa: E402
+from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
 
 ABLATIONS = [  # (name, model overrides, what the paper compares)
     ("full (HyperS3, symmetry-aware, K=64, N_eq=36)", {}),
@@ -206,12 +206,13 @@ def compare(paths) -> tuple:
     from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_checkpoint
     from safag.data import default_test_path, load_npz
 
-    paths = [DEFAULT_CHECKPOINT, *paths]
+    paths = [DEFAULT_CHECKPOINT, *(Path(p).resolve() for p in paths)]
     sets = {(f"{s}_oblique" if o else s): load_npz(default_test_path(s, o)) for s, o in TEST_SETS}
     res, meta = {}, {}
     for p in paths:
         model, _ = load_checkpoint(p)
         m = read_checkpoint(p).get("meta", {})
+        p = p.relative_to(REPO) if p.is_relative_to(REPO) else p  # shown repo-relative
         meta[str(p)] = {"data": m.get("data"), "steps": m.get("steps"), "total_train_time_s": m.get("total_train_time_s")}
         res[str(p)] = {}
         for k, d in sets.items():
@@ -223,7 +224,7 @@ def compare(paths) -> tuple:
     for k in sets:
         head = "| class | " + " | ".join(f"`{Path(p).parent.name}/{Path(p).name}`" for p in res) + " |"
         rows = [f"| {c} | " + " | ".join(f"{res[p][k]['per_class'][c]['rot_err_deg']:.2f}" for p in res) + " |"
-                for c in CLASS_NAMES if c in res[str(paths[0])][k]["per_class"]]
+                for c in CLASS_NAMES if c in next(iter(res.values()))[k]["per_class"]]
         rows.append("| **mean** | " + " | ".join(f"{res[p][k]['mean']['rot_err_deg']:.2f}" for p in res) + " |")
         md.append(f"**{k}**\n\n{head}\n|---|" + "---|" * len(res) + "\n" + "\n".join(rows))
     return "\n\n".join(md), {"meta": meta, "rot_err_deg": {p: {k: {c: v["rot_err_deg"] for c, v in r["per_class"].items()}
@@ -447,6 +448,7 @@ def _class_balanced_diff(err_a, err_b, cls) -> tuple:
     return float(np.mean(means)), float(np.sqrt(np.sum(var)) / len(ks))
 
 
+FACE_GRID = (0.0, 0.1, 0.2, 0.3, 0.5)  # the face snap's flatness threshold (0: off)
 FRONT_GRID = {"front_guard_deg": (30.0, 45.0, 60.0), "front_min_inliers": (0.3, 0.5, 0.7)}
 SUBSETS_GRID = (1, 3, 4)  # a stored sample of 1024 points holds 4 disjoint draws of 256; a medoid of 2 is the first
 
@@ -459,18 +461,21 @@ def _rot_errors(T, data) -> list:
 
 
 def post_grid(per_class_train: int = 250) -> tuple:
-    """How the inference settings (safag/post.py PostConfig) were chosen, all on the checkpoint's training set (its last stage's), with the
-    test splits shown beside (not used):
+    """How the inference settings (safag/post.py PostConfig) were chosen. Each by its selection score:
+    the average of the mean errors on the checkpoint's training set (its last stage's) and on
+    train_seen_oblique (views past the training range, not trained on); the test sets are shown
+    beside, not used:
 
-    1. The ensemble size ``subsets`` (safag/ensemble.py): the lowest train mean of SUBSETS_GRID (its
+    1. The ensemble size ``subsets`` (safag/ensemble.py): the lowest score of SUBSETS_GRID (its
        paired, class-balanced difference to the others and that difference's standard error shown).
-    2. On those poses, every grid point of the normal blend. Per normal weighting: the lowest train
-       mean over the 9 classes among finite flatness scales (a weight that ignores flatness trusts
-       a plane fit on curved parts). Between the two weightings: the lower train mean, unless they
+    2. On those poses, every grid point of the normal blend. Per normal weighting: the lowest score
+       among finite flatness scales (a weight that ignores flatness trusts
+       a plane fit on curved parts). Between the two weightings: the lower score, unless they
        differ by less than two standard errors of the paired difference; such a tie goes to "area",
        the fit that pixel sampling does not bias (safag.post.pixel_area_weights).
-    3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID): the lowest train
-       mean of the drawers, on the chosen blend's poses.
+    2b. The face snap's flatness threshold (FACE_GRID), on the chosen blend: the lowest score.
+    3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID), or the snap off:
+       the lowest score of the drawers' means, on the chosen blend's poses.
     4. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
     import itertools
     from dataclasses import replace
@@ -483,14 +488,17 @@ def post_grid(per_class_train: int = 250) -> tuple:
     from safag.data import DATA_DIR, default_test_path, load_npz
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
-    from safag.post import (PostConfig, blend_toward_normal, dominant_plane, front_snap, hinge_features,
-                            logistic_regression, pixel_area_weights, plane_normal)
+    from safag.post import (PostConfig, dominant_plane, front_snap, hinge_features, logistic_regression,
+                            normal_step, pixel_area_weights, plane_normal)
 
     model, ck = load_checkpoint()
     train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
     tn = train_path.stem
     sets = {"train": _subset(load_npz(train_path), per_class_train),
-            "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen"))}
+            "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen")),
+            "train_oblique": load_npz(DATA_DIR / "train_seen_oblique.npz"),
+            "test_seen_oblique": load_npz(default_test_path("seen", True)),
+            "test_unseen_oblique": load_npz(default_test_path("unseen", True))}
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
     # the network on the largest ensemble's draws once; a smaller ensemble is a prefix of them
     kmax, n = max(SUBSETS_GRID), model.cfg.n_points
@@ -501,11 +509,22 @@ def post_grid(per_class_train: int = 250) -> tuple:
         draws[k] = T.reshape(len(dr), -1, 4, 4)
     ens = {m: {k: np.stack([medoid_pose(draws[k][:m, i], names[k][i])[0] for i in range(len(names[k]))])
                for k in sets} for m in SUBSETS_GRID}
-    tr = sets["train"]
-    ens_err = {m: _rot_errors(ens[m]["train"], tr) for m in SUBSETS_GRID}
+    tr, tro = sets["train"], sets["train_oblique"]
+
+    def pick(sc):  # the selection score: front and oblique training-side views count alike
+        return (sc["train"] + sc["train_oblique"]) / 2
+
+    def train_errors(T):  # per-sample errors of poses {set: T} on both selection sets
+        return _rot_errors(T["train"], tr), _rot_errors(T["train_oblique"], tro)
+
+    def paired_diff(a, b):  # the selection score's paired, class-balanced difference and its standard error
+        (d1, s1), (d2, s2) = _class_balanced_diff(a[0], b[0], tr["cls"]), _class_balanced_diff(a[1], b[1], tro["cls"])
+        return (d1 + d2) / 2, float(np.hypot(s1, s2) / 2)
+
+    ens_err = {m: train_errors(ens[m]) for m in SUBSETS_GRID}
     ens_score = {m: {k: evaluate.score(ens[m][k], d)["mean"]["rot_err_deg"] for k, d in sets.items()} for m in SUBSETS_GRID}
-    m_best = min(SUBSETS_GRID, key=lambda m: ens_score[m]["train"])
-    ens_diff = {m: _class_balanced_diff(ens_err[m], ens_err[m_best], tr["cls"]) for m in SUBSETS_GRID}
+    m_best = min(SUBSETS_GRID, key=lambda m: pick(ens_score[m]))
+    ens_diff = {m: paired_diff(ens_err[m], ens_err[m_best]) for m in SUBSETS_GRID}
     subsets = m_best
     raw = ens[subsets]
     out = {"subsets": {str(m): {**ens_score[m], "train_minus_best_deg": ens_diff[m][0], "standard_error_deg": ens_diff[m][1]}
@@ -513,10 +532,11 @@ def post_grid(per_class_train: int = 250) -> tuple:
     # how much one draw's choice of points moves the mean: each of the kmax draws alone
     out["single_draws"] = {k: [evaluate.score(draws[k][j], d)["mean"]["rot_err_deg"] for j in range(len(draws[k]))]
                            for k, d in sets.items()}
-    ens_rows = [f"| {m} | {ens_score[m]['train']:.2f}{' **chosen**' if m == subsets else ''} | "
-                f"{ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | {ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} |"
-                for m in SUBSETS_GRID]
-    base_cfg = replace(PostConfig(), subsets=subsets)
+    ens_rows = [f"| {m} | {ens_score[m]['train']:.2f} | {ens_score[m]['train_oblique']:.2f} | {pick(ens_score[m]):.2f}"
+                f"{' **chosen**' if m == subsets else ''} | {ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | "
+                f"{ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} | {ens_score[m]['test_seen_oblique']:.2f} | "
+                f"{ens_score[m]['test_unseen_oblique']:.2f} |" for m in SUBSETS_GRID]
+    base_cfg = replace(PostConfig(), subsets=subsets, face_flatness=0.0)  # the face snap is chosen after the blend
     # the plane fits do not depend on the blend's settings: once per sample and weighting
     fits = {}
     for wname in POST_GRID["normal_weighting"]:
@@ -525,10 +545,12 @@ def post_grid(per_class_train: int = 250) -> tuple:
                                            pixel_area_weights(p, base_cfg.normal_k, base_cfg.min_incidence_cos) if wname == "area" else None)
                               for p in d["points"]]
 
+    centroids = {k: d["points"].mean(1) for k, d in sets.items()}
+
     def blended(cfg, k):
         T = raw[k].copy()
         for i, (n, f) in enumerate(fits[cfg.normal_weighting, k]):
-            T[i, :3, :3] = blend_toward_normal(T[i, :3, :3], n, f, cfg)
+            T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, centroids[k][i], names[k][i], cfg)
         return T
 
     lid = CLASS_NAMES.index("slider_lid")
@@ -543,36 +565,58 @@ def post_grid(per_class_train: int = 250) -> tuple:
              **{k: {"mean": v["mean"]["rot_err_deg"], "slider_lid": v["per_class"]["slider_lid"]["rot_err_deg"]} for k, v in sc.items()}}
         out["grid"].append(r)
     base = ens_score[subsets]
+    for r in out["grid"]:
+        r["score"] = pick({k: r[k]["mean"] for k in ("train", "train_oblique")})
     best = {w: min((r for r in out["grid"] if r["normal_weighting"] == w and np.isfinite(r["flatness_scale"])),
-                   key=lambda r: r["train"]["mean"]) for w in POST_GRID["normal_weighting"]}
-    err = {w: _rot_errors(blended(replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False), "train"), tr)
-           for w, r in best.items()}
-    diff, se = _class_balanced_diff(err["area"], err["none"], tr["cls"])
+                   key=lambda r: r["score"]) for w in POST_GRID["normal_weighting"]}
+    err = {}
+    for w, r in best.items():
+        cfg = replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False)
+        err[w] = train_errors({k: blended(cfg, k) for k in ("train", "train_oblique")})
+    diff, se = paired_diff(err["area"], err["none"])
     chosen = best["area"] if abs(diff) < 2 * se or diff < 0 else best["none"]
     out["chosen"] = {"subsets": subsets, **{k: chosen[k] for k in POST_GRID}}
     out["weighting_diff_train"] = {"area_minus_none_deg": diff, "standard_error_deg": se}
-    for r in sorted(out["grid"], key=lambda r: r["train"]["mean"]):
+    for r in sorted(out["grid"], key=lambda r: r["score"]):
         mark = " **chosen**" if r is chosen else (" (best plain)" if r is best["none"] else (" (best area)" if r is best["area"] else ""))
         rows.append(f"| {r['normal_weighting']} | {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | "
-                    f"{r['train']['mean']:.2f}{mark} | {r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | "
+                    f"{r['train']['mean']:.2f} | {r['train_oblique']['mean']:.2f} | {r['score']:.2f}{mark} | "
+                    f"{r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | {r['test_seen_oblique']['mean']:.2f} | "
                     f"{r['train']['slider_lid']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
-    md = ["**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; mean rotation error over the 9 "
-          f"classes, deg). Chosen: the lowest {tn} mean; the difference to it is paired and class-balanced, with "
-          "its standard error. The test columns are shown, not used.\n\n"
-          f"| subsets | {tn} | minus the best, +- s.e. | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(ens_rows)
+    md = [f"Every setting is chosen by its **selection score**: the average of the mean rotation errors over the 9 classes on "
+          f"{tn} (the training set, views within 65 deg) and on train_seen_oblique (other seen parts viewed 65 to 88 deg "
+          "off their axis, as an orbiting scan sees many of them; not trained on). The test columns are shown, not used.",
+          "**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; deg). Chosen: the lowest score; "
+          "the difference to it is paired and class-balanced, with its standard error.\n\n"
+          f"| subsets | {tn} | train_seen_oblique | score | minus the best, +- s.e. | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
+          "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(ens_rows)
           + "\n\nEach disjoint draw alone (mean rotation error, deg): "
           + "; ".join(f"{k} " + " / ".join(f"{v:.2f}" for v in vs) for k, vs in out["single_draws"].items()) + ".",
-          f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step off; mean rotation error over the 9 classes, deg). Per weighting, "
-          f"the lowest {tn} mean among finite flatness scales; between the weightings, the lower train mean "
+          f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step and face snap off; deg). Per weighting, "
+          "the lowest score among finite flatness scales; between the weightings, the lower score "
           "unless they differ by less than two standard errors of the paired class-balanced difference, a tie going "
-          "to area weighting (unbiased under pixel sampling). The test columns are shown, not used. Before the blend: "
+          "to area weighting (unbiased under pixel sampling). Before the blend: "
           + ", ".join(f"{k} {v:.2f}" for k, v in base.items()) + f" (slider_lid is class {lid + 1}).\n\n"
-          f"Best area-weighted minus best plain on {tn}: {diff:+.3f} deg (standard error {se:.3f}): "
+          f"Best area-weighted minus best plain, selection score: {diff:+.3f} deg (standard error {se:.3f}): "
           + ("a tie" if abs(diff) < 2 * se else "significant") + f"; chosen: {chosen['normal_weighting']}.\n\n"
-          f"| weighting | flatness_scale | power | max angle | {tn} | test_seen | test_unseen | slider_lid train | slider_lid seen | slider_lid unseen |\n"
-          "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
-    # drawer front snap on the chosen blend's poses
+          f"| weighting | flatness_scale | power | max angle | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | slider_lid train | slider_lid seen | slider_lid unseen |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
+    # the face snap's flatness on the chosen blend: the lowest average of the front and oblique train means
     blend_cfg = replace(base_cfg, **{k: chosen[k] for k in POST_GRID}, hinge_side=False)
+    out["face_grid"] = []
+    for v in FACE_GRID:
+        sc = {k: evaluate.score(blended(replace(blend_cfg, face_flatness=v), k), d)["mean"]["rot_err_deg"] for k, d in sets.items()}
+        out["face_grid"].append({"face_flatness": v, **sc, "score": pick(sc)})
+    face_best = min(out["face_grid"], key=lambda r: r["score"])
+    out["chosen"]["face_flatness"] = face_best["face_flatness"]
+    blend_cfg = replace(blend_cfg, face_flatness=face_best["face_flatness"])
+    face_cols = ("train", "train_oblique", "score", "test_seen", "test_unseen", "test_seen_oblique", "test_unseen_oblique")
+    md.append("**Face snap** (safag/post.py step 1, on the chosen blend; deg). Chosen: the lowest score; 0 is off.\n\n"
+              f"| face_flatness | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
+              "|---|---|---|---|---|---|---|---|\n"
+              + "\n".join(f"| {r['face_flatness']:g}{' **chosen**' if r is face_best else ''} | "
+                           + " | ".join(f"{r[c]:.2f}" for c in face_cols) + " |" for r in out["face_grid"]))
+    # drawer front snap on the chosen blend's poses
     drawer = CLASS_NAMES.index(base_cfg.front_class)
     front_rows, out["front_grid"] = [], []
     for k, d in sets.items():
@@ -597,17 +641,22 @@ def post_grid(per_class_train: int = 250) -> tuple:
                 T2[j, :3, :3] = front_snap(T[j, :3, :3], nrm, share, cfg)
             r[k] = float(np.mean(_rot_errors(T2, sub)))
         out["front_grid"].append(r)
-    fbest = min(out["front_grid"], key=lambda r: r["train"])
-    out["chosen"].update({k: fbest[k] for k in FRONT_GRID})
-    for r in sorted(out["front_grid"], key=lambda r: r["train"]):
-        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train']:.2f}"
-                          f"{' **chosen**' if r is fbest else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} |")
+    fbest = min(out["front_grid"], key=pick)
+    out["chosen"].update({k: fbest[k] for k in FRONT_GRID}, front_snap=bool(pick(fbest) <= pick(before)))
+    front_rows.append(f"| off | | {before['train']:.2f} | {before['train_oblique']:.2f} | {pick(before):.2f}"
+                      f"{'' if out['chosen']['front_snap'] else ' **chosen**'} | {before['test_seen']:.2f} | "
+                      f"{before['test_unseen']:.2f} | {before['test_seen_oblique']:.2f} | {before['test_unseen_oblique']:.2f} |")
+    for r in sorted(out["front_grid"], key=pick):
+        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train']:.2f} | {r['train_oblique']:.2f} | "
+                          f"{pick(r):.2f}{' **chosen**' if r is fbest and out['chosen']['front_snap'] else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} | "
+                          f"{r['test_seen_oblique']:.2f} | {r['test_unseen_oblique']:.2f} |")
     md.append(f"**Drawer front snap** (safag/post.py step 3; {base_cfg.front_class}'s mean rotation error, deg, on the chosen "
-              f"blend's poses). Chosen: the lowest {tn} mean. Before the snap: "
+              "blend's poses). Chosen: the lowest score of the drawers' means. Without the snap: "
               + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ". The RANSAC plane's normal within 5 deg of the "
               "true pull axis x: " + ", ".join(f"{k} {v['within_5deg']} of {v['n']} (median {v['median']:.1f} deg)"
                                                for k, v in out["front_plane_vs_x_deg"].items()) + ".\n\n"
-              f"| guard (deg) | min inlier share | {tn} | test_seen | test_unseen |\n|---|---|---|---|---|\n" + "\n".join(front_rows))
+              f"| guard (deg) | min inlier share | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
+              "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(front_rows))
     # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's and probe_doors')
     from safag.train import _probe_set, hinge_samples
 

@@ -209,13 +209,16 @@ class DataSet:
 
 
 # the *_oblique test sets: a scan that orbits an object sees most of its parts far off their axis (the
-# eval benchmark's drawers at a median 75 deg, benchmarks/bench_eval.py), so these hold only the views
-# the training set never shows (65 to 88 deg). probe_doors: extra doors for the hinge-side probe
-# (safag/post.py), which the training set's 250 leave short (its accuracy still rises up to ~1000 doors)
+# eval benchmark's drawers at a median 75 deg, benchmarks/bench_eval.py), so these hold only views the
+# training set never shows (65 to 88 deg). train_seen_oblique: the same views of other seen parts, not
+# trained on; the inference settings for such views are chosen on it (bench_safag.py --post-grid).
+# probe_doors: extra doors for the hinge-side probe (safag/post.py), which the training set's 250
+# leave short (its accuracy still rises up to ~1000 doors)
 OBLIQUE_VIEW_DEG = (65.0, 88.0)
 SETS = {"train_seen": DataSet(250, "seen", 7), "test_seen": DataSet(40, "seen", 101), "test_unseen": DataSet(40, "unseen", 202),
         "test_seen_oblique": DataSet(40, "seen", 303, min_view_deg=OBLIQUE_VIEW_DEG[0], max_view_deg=OBLIQUE_VIEW_DEG[1]),
         "test_unseen_oblique": DataSet(40, "unseen", 404, min_view_deg=OBLIQUE_VIEW_DEG[0], max_view_deg=OBLIQUE_VIEW_DEG[1]),
+        "train_seen_oblique": DataSet(100, "seen", 505, min_view_deg=OBLIQUE_VIEW_DEG[0], max_view_deg=OBLIQUE_VIEW_DEG[1]),
         "probe_doors": DataSet(1750, "seen", 13, ("hinge_door",))}
 PROBE_SET = "probe_doors"
 

@@ -11,6 +11,12 @@ only ``n_points`` of them).
    ``w = 1 / (1 + (f / flatness_scale) ** flatness_power)``; the other two axes turn with it (the
    smallest rotation). A normal more than ``max_angle_deg`` from every axis is left alone: the
    network disagrees about which face is seen, and the network is right more often.
+   **Face snap.** Past the training views (65 deg off the part's axis) the network can put a flat
+   part's face on the wrong axis, so that the nearest axis is not z and the blend turns the wrong one
+   (test_seen_oblique's lids: 36 deg after the ensemble). For the classes whose z is their front's
+   normal (``face_classes``), a cloud flatter than ``face_flatness`` has z itself turned onto the
+   normal, whatever the angle: towards the camera (a front is seen from the front), or for classes
+   whose symmetry flips z (doors, hinged lids, knobs) the sign nearest the network's z.
 2. **Hinge side of doors.** The network guesses a door's hinge side at chance (docs/model.md); a
    logistic regression on the door's point density near each edge (``hinge_features``: the handle
    and its depth shadow sit near the free edge) gets it right about 4 times in 5. Where it disagrees
@@ -20,14 +26,15 @@ only ``n_points`` of them).
 
 3. **Drawer front.** A drawer's cloud holds its front and, when it is open, its tray, so the whole
    cloud is not flat and step 1 barely moves it. The front is its largest plane: a RANSAC plane's
-   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 214 of 250 train_seen drawers
+   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 213 of 250 train_seen drawers
    (median 0.1 deg; bench_safag.py --post-grid); the others are other faces, such as the tray's
    floor. Where that plane holds at least ``front_min_inliers`` of the points and is more than
    ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
    it), by the smallest rotation.
 
 ``PostConfig`` also holds the point-subset ensemble's size (safag/ensemble.py), which runs before
-these steps. Settings were chosen on train_seen only (``benchmarks/bench_safag.py --post-grid``).
+these steps. Settings were chosen on train_seen and train_seen_oblique, never a test set
+(``benchmarks/bench_safag.py --post-grid``).
 All functions are pure; rotations are (3, 3) float64, points (N, 3) camera-frame metres.
 """
 from __future__ import annotations
@@ -37,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import ShapeError, ToolkitError
+from core.gapart import get_class
 from core.se3 import rot_axis_angle
 
 CAMERA_UP = np.array([0.0, -1.0, 0.0])   # OpenCV camera axes: image-up is -y
@@ -50,7 +58,7 @@ NORMAL_WEIGHTINGS = ("area", "none")
 
 @dataclass(frozen=True)
 class PostConfig:
-    """Inference settings after training (saved in the checkpoint; defaults chosen on train_seen, --post-grid)."""
+    """Inference settings after training (saved in the checkpoint; defaults chosen by bench_safag.py --post-grid)."""
     subsets: int = 4                 # point-subset ensemble (safag/ensemble.py): the network on up to this many disjoint draws
     max_points: int = 4096           # the steps read at most this many of a part's points (a seeded draw): a real segment
                                      # can hold 50k; 4096 give a plane's normal to ~0.1 deg at 2 mm noise over 10 cm
@@ -63,6 +71,8 @@ class PostConfig:
     normal_weighting: str = "area"   # "area": each point weighted by its pixel's surface area (pixel_area_weights); "none": plain
     normal_k: int = 16               # neighbours of the local normals the area weights use
     min_incidence_cos: float = 0.2   # the incidence cosine is clipped here (grazing pixels would get unbounded weight)
+    face_flatness: float = 0.3       # step 1's face snap below this flatness f (0: off)
+    face_classes: tuple = ("slider_button", "hinge_door", "slider_lid", "hinge_lid", "hinge_knob")  # z = the front's normal
     hinge_side: bool = True          # step 2 on/off (needs a fitted probe in the checkpoint)
     hinge_class: str = "hinge_door"  # the class step 2 applies to
     front_snap: bool = True          # step 3 on/off
@@ -70,12 +80,16 @@ class PostConfig:
     front_ransac_m: float = 0.004    # RANSAC inlier distance (about twice the L515's depth noise at 0.5 m)
     front_iterations: int = 500      # RANSAC iterations
     front_min_inliers: float = 0.3   # the plane must hold this share of the points
-    front_guard_deg: float = 30.0    # and lie further than this from the pose's z
+    front_guard_deg: float = 60.0    # and lie further than this from the pose's z
 
     def __post_init__(self):
         for name in ("subsets", "max_points"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ToolkitError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if not self.face_flatness >= 0:
+            raise ToolkitError(f"face_flatness must be >= 0 (0: off), got {self.face_flatness!r}")
+        for name in self.face_classes:
+            get_class(name)  # an unknown class name raises, naming the known ones
         if self.normal_weighting not in NORMAL_WEIGHTINGS:
             raise ToolkitError(f"normal_weighting must be one of {NORMAL_WEIGHTINGS}, got {self.normal_weighting!r}")
 
@@ -282,6 +296,34 @@ def front_snap(R_cp: np.ndarray, normal_c: np.ndarray, inlier_share: float, cfg:
     return smallest_rotation(R_cp[:, 0], normal_c) @ R_cp
 
 
+def face_snap(R_cp: np.ndarray, normal_c: np.ndarray, centroid_c: np.ndarray, z_flips: bool) -> np.ndarray:
+    """Step 1's face snap: ``R_cp`` with its z turned onto the face normal ``normal_c``, signed towards
+    the camera (from ``centroid_c``), or with ``z_flips`` (the class's symmetry maps z to -z) the sign
+    nearest the current z; by the smallest rotation (pi about x where z points exactly away)."""
+    n = normal_c if normal_c @ -centroid_c > 0 else -normal_c
+    if z_flips and R_cp[:, 2] @ n < 0:
+        n = -n
+    if R_cp[:, 2] @ n < -1 + 1e-9:
+        return rot_axis_angle(R_cp[:, 0], np.pi) @ R_cp
+    return smallest_rotation(R_cp[:, 2], n) @ R_cp
+
+
+def flips_z(cls_name: str) -> bool:
+    """Whether the class's symmetry group holds a rotation taking z to -z (CONVENTIONS.md table)."""
+    c = get_class(cls_name)
+    if c.continuous_axis is not None:
+        return c.axis_flip
+    return any(S[2, 2] < 0 for S in c.discrete_syms)
+
+
+def normal_step(R_cp: np.ndarray, normal_c: np.ndarray, flatness: float, centroid_c: np.ndarray, cls_name: str,
+                cfg: PostConfig = PostConfig()) -> np.ndarray:
+    """Step 1 for one part: the face snap for a flat part of ``cfg.face_classes``, else the blend."""
+    if cls_name in cfg.face_classes and flatness < cfg.face_flatness:
+        return face_snap(R_cp, normal_c, centroid_c, flips_z(cls_name))
+    return blend_toward_normal(R_cp, normal_c, flatness, cfg)
+
+
 def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = PostConfig(), hinge_probe: dict | None = None) -> np.ndarray:
     """The three steps on (B, 4, 4) poses of B parts (``points_list[i]`` (N_i, 3), ``class_names[i]``); a copy."""
     T = np.array(T_cp, float, copy=True)
@@ -296,7 +338,7 @@ def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = P
         if cfg.normal_blend:
             w = pixel_area_weights(p, cfg.normal_k, cfg.min_incidence_cos) if cfg.normal_weighting == "area" else None
             n, f = plane_normal(p, cfg.robust_iters, cfg.robust_k, w)
-            T[i, :3, :3] = blend_toward_normal(T[i, :3, :3], n, f, cfg)
+            T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, p.mean(0), name, cfg)
         if cfg.front_snap and name == cfg.front_class:
             n, share = dominant_plane(p, cfg.front_ransac_m, cfg.front_iterations)
             T[i, :3, :3] = front_snap(T[i, :3, :3], n, share, cfg)

@@ -118,7 +118,7 @@ def render(card: dict) -> str:
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
         f"- Inference steps (the point-subset ensemble, safag/ensemble.py, and the post-steps, safag/post.py; settings "
-        f"chosen on {Path(meta.get('data', 'train_seen')).stem} by `benchmarks/bench_safag.py --post-grid`): "
+        f"chosen on {Path(meta.get('data', 'train_seen')).stem} and train_seen_oblique by `benchmarks/bench_safag.py --post-grid`): "
         f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (the training set's and probe_doors') "
         f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from core.errors import ShapeError, ToolkitError
 from core.se3 import geodesic_angle_deg, is_rigid
 from safag.config import SafagConfig
-from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, fit_hinge_probe, front_snap, hinge_frame,
+from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, face_snap, fit_hinge_probe, flips_z, front_snap, hinge_frame,
                         hinge_side_fix, pixel_area_weights, plane_normal, refine_poses)
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
@@ -184,6 +184,34 @@ def test_hinge_probe_learns_the_side_and_the_fix_flips_only_wrong_poses():
     p, R_true = _door_cloud(True, 7)
     F = hinge_frame(p)
     assert np.allclose(F.T @ F, np.eye(3), atol=1e-9) and _angle(F[:, 2], R_true[:, 2]) < 1.0
+
+
+def test_face_snap_puts_z_on_a_flat_face_the_network_put_on_another_axis():
+    R_true = _facing(5)
+    p = _disc(R_true, noise_m=0.0003)
+    # the network's face on x (an oblique view's failure): 75 deg about y, so x lies 15 deg from the normal
+    R_pred = R_true @ Rotation.from_rotvec([0, np.radians(75.0), 0]).as_matrix()
+    T = np.tile(np.eye(4), (1, 1, 1))
+    T[0, :3, :3] = R_pred
+    lid = refine_poses(T, [p], ["slider_lid"])[0, :3, :3]
+    assert _angle(lid[:, 2], R_true[:, 2]) < 0.3 and lid[:, 2] @ R_true[:, 2] > 0  # z found, facing the camera
+    # without the snap the blend turns x, the nearest axis, onto the normal, and z stays 75 deg off
+    off = refine_poses(T, [p], ["slider_lid"], PostConfig(face_flatness=0.0))[0, :3, :3]
+    assert _angle(off[:, 2], R_true[:, 2]) > 70
+    # a handle is not a face class: the blend, not the snap
+    assert np.allclose(refine_poses(T, [p], ["line_fixed_handle"])[0], refine_poses(T, [p], ["line_fixed_handle"], PostConfig(face_flatness=0.0))[0])
+    # a door seen from behind: its z points away from the camera and, as the door's symmetry flips z,
+    # keeps the sign nearest the network's z (the hinge side y is untouched)
+    R_back = R_true @ np.diag([-1.0, 1.0, -1.0])  # pi about y: the same door
+    tilt = Rotation.from_rotvec([np.radians(20.0), 0, 0]).as_matrix()
+    R_d = face_snap(tilt @ R_back, plane_normal(p)[0], p.mean(0), flips_z("hinge_door"))
+    assert _angle(R_d[:, 2], R_back[:, 2]) < 0.3 and R_d[:, 2] @ R_back[:, 2] > 0
+    assert flips_z("hinge_door") and flips_z("hinge_knob") and not flips_z("slider_lid") and not flips_z("slider_button")
+    # exactly away from the camera, for a class that keeps z's sign: pi about x
+    R_away = R_true @ np.diag([1.0, -1.0, -1.0])
+    assert _angle(face_snap(R_away, R_true[:, 2], p.mean(0), False)[:, 2], R_true[:, 2]) < 1e-6
+    with pytest.raises(ToolkitError):
+        PostConfig(face_classes=("slider_lidd",))
 
 
 def test_refine_poses_applies_each_step_where_it_belongs():
