@@ -139,8 +139,10 @@ def handle_side_rule(items: list[dict], predictions: dict) -> tuple[dict, list[d
     decisions = []
     for idx, its in sorted(by_frame.items()):
         handles = [it for it in its if it["class"] in HANDLE_CLASSES]
-        for door in (it for it in its if it["class"] == DOOR_CLASS and handles):
-            centroids = np.array([h["points_c"].mean(0) for h in handles])
+        if not handles:
+            continue
+        centroids = np.array([h["points_c"].mean(0) for h in handles])
+        for door in (it for it in its if it["class"] == DOOR_CLASS):
             T, k, turned = door_side_from_handles(out[door["part"]][idx], door["points_c"], centroids)
             if k is not None:
                 out[door["part"]][idx] = T
