@@ -474,6 +474,7 @@ def post_grid(per_class_train: int = 250) -> tuple:
        differ by less than two standard errors of the paired difference; such a tie goes to "area",
        the fit that pixel sampling does not bias (safag.post.pixel_area_weights).
     2b. The face snap's flatness threshold (FACE_GRID), on the chosen blend: the lowest score.
+    2c. Per class, step 1 (blend and face snap) on or off: on where the class's score is lower with it.
     3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID), or the snap off:
        the lowest score of the drawers' means, on the chosen blend's poses.
     4. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
@@ -550,7 +551,8 @@ def post_grid(per_class_train: int = 250) -> tuple:
     def blended(cfg, k):
         T = raw[k].copy()
         for i, (n, f) in enumerate(fits[cfg.normal_weighting, k]):
-            T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, centroids[k][i], names[k][i], cfg)
+            if names[k][i] in cfg.normal_classes:
+                T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, centroids[k][i], names[k][i], cfg)
         return T
 
     lid = CLASS_NAMES.index("slider_lid")
@@ -616,6 +618,22 @@ def post_grid(per_class_train: int = 250) -> tuple:
               "|---|---|---|---|---|---|---|---|\n"
               + "\n".join(f"| {r['face_flatness']:g}{' **chosen**' if r is face_best else ''} | "
                            + " | ".join(f"{r[c]:.2f}" for c in face_cols) + " |" for r in out["face_grid"]))
+    # step 1 per class: kept where it lowers the class's score
+    step1 = {k: evaluate.score(blended(blend_cfg, k), sets[k])["per_class"] for k in ("train", "train_oblique")}
+    none = {k: evaluate.score(raw[k], sets[k])["per_class"] for k in ("train", "train_oblique")}
+    out["step1_per_class"], class_rows = {}, []
+    for c in CLASS_NAMES:
+        on = {k: step1[k][c]["rot_err_deg"] for k in step1}
+        off = {k: none[k][c]["rot_err_deg"] for k in none}
+        out["step1_per_class"][c] = {"on": on, "off": off, "kept": bool(pick(on) <= pick(off))}
+        class_rows.append(f"| {c} | {off['train']:.2f} / {on['train']:.2f} | {off['train_oblique']:.2f} / {on['train_oblique']:.2f} | "
+                          f"{pick(off):.2f} / {pick(on):.2f} | {'on' if out['step1_per_class'][c]['kept'] else 'off'} |")
+    kept = tuple(c for c in CLASS_NAMES if out["step1_per_class"][c]["kept"])
+    out["chosen"]["normal_classes"] = kept
+    blend_cfg = replace(blend_cfg, normal_classes=kept)
+    md.append("**Step 1 per class** (the chosen blend and face snap, against the ensemble's poses; the class's mean "
+              "rotation error, deg, without / with it). Kept where the class's score is lower with it.\n\n"
+              f"| class | {tn} | train_seen_oblique | score | step 1 |\n|---|---|---|---|---|\n" + "\n".join(class_rows))
     # drawer front snap on the chosen blend's poses
     drawer = CLASS_NAMES.index(base_cfg.front_class)
     front_rows, out["front_grid"] = [], []

@@ -16,7 +16,8 @@ only ``n_points`` of them).
    (test_seen_oblique's lids: 36 deg after the ensemble). For the classes whose z is their front's
    normal (``face_classes``), a cloud flatter than ``face_flatness`` has z itself turned onto the
    normal, whatever the angle: towards the camera (a front is seen from the front), or for classes
-   whose symmetry flips z (doors, hinged lids, knobs) the sign nearest the network's z.
+   whose symmetry flips z (doors, hinged lids, knobs) the sign nearest the network's z. Step 1
+   applies to ``normal_classes`` only: every class but the knob, where it raises the error.
 2. **Hinge side of doors.** The network guesses a door's hinge side at chance (docs/model.md); a
    logistic regression on the door's point density near each edge (``hinge_features``: the handle
    and its depth shadow sit near the free edge) gets it right about 4 times in 5. Where it disagrees
@@ -26,7 +27,7 @@ only ``n_points`` of them).
 
 3. **Drawer front.** A drawer's cloud holds its front and, when it is open, its tray, so the whole
    cloud is not flat and step 1 barely moves it. The front is its largest plane: a RANSAC plane's
-   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 213 of 250 train_seen drawers
+   normal (Open3D) lies within 5 deg of the drawer's pull axis x in 213-214 of 250 train_seen drawers
    (median 0.1 deg; bench_safag.py --post-grid); the others are other faces, such as the tray's
    floor. Where that plane holds at least ``front_min_inliers`` of the points and is more than
    ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
@@ -44,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import ShapeError, ToolkitError
-from core.gapart import get_class
+from core.gapart import CLASS_NAMES, get_class
 from core.se3 import rot_axis_angle
 
 CAMERA_UP = np.array([0.0, -1.0, 0.0])   # OpenCV camera axes: image-up is -y
@@ -63,6 +64,8 @@ class PostConfig:
     max_points: int = 4096           # the steps read at most this many of a part's points (a seeded draw): a real segment
                                      # can hold 50k; 4096 give a plane's normal to ~0.1 deg at 2 mm noise over 10 cm
     normal_blend: bool = True        # step 1 on/off
+    normal_classes: tuple = tuple(c for c in CLASS_NAMES if c != "hinge_knob")  # step 1's classes: where it helps
+                                     # (--post-grid, per class: all but the knob)
     flatness_scale: float = 0.6      # f at which the plane normal gets half the weight
     flatness_power: float = 2.0      # how fast the weight falls with f
     max_angle_deg: float = 30.0      # normals further than this from every frame axis are ignored
@@ -88,7 +91,7 @@ class PostConfig:
                 raise ToolkitError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not self.face_flatness >= 0:
             raise ToolkitError(f"face_flatness must be >= 0 (0: off), got {self.face_flatness!r}")
-        for name in self.face_classes:
+        for name in (*self.face_classes, *self.normal_classes):
             get_class(name)  # an unknown class name raises, naming the known ones
         if self.normal_weighting not in NORMAL_WEIGHTINGS:
             raise ToolkitError(f"normal_weighting must be one of {NORMAL_WEIGHTINGS}, got {self.normal_weighting!r}")
@@ -335,7 +338,7 @@ def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = P
             p = p[np.random.default_rng(0).choice(len(p), cfg.max_points, replace=False)]
         if cfg.hinge_side and hinge_probe is not None and name == cfg.hinge_class:
             T[i, :3, :3] = hinge_side_fix(T[i, :3, :3], p, hinge_probe)
-        if cfg.normal_blend:
+        if cfg.normal_blend and name in cfg.normal_classes:
             w = pixel_area_weights(p, cfg.normal_k, cfg.min_incidence_cos) if cfg.normal_weighting == "area" else None
             n, f = plane_normal(p, cfg.robust_iters, cfg.robust_k, w)
             T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, p.mean(0), name, cfg)

@@ -198,6 +198,8 @@ def test_face_snap_puts_z_on_a_flat_face_the_network_put_on_another_axis():
     # without the snap the blend turns x, the nearest axis, onto the normal, and z stays 75 deg off
     off = refine_poses(T, [p], ["slider_lid"], PostConfig(face_flatness=0.0))[0, :3, :3]
     assert _angle(off[:, 2], R_true[:, 2]) > 70
+    # a class left out of step 1 (normal_classes, chosen per class by --post-grid) keeps the network's pose
+    assert np.allclose(refine_poses(T, [p], ["slider_lid"], PostConfig(normal_classes=("hinge_door",)))[0], T[0])
     # a handle is not a face class: the blend, not the snap
     assert np.allclose(refine_poses(T, [p], ["line_fixed_handle"])[0], refine_poses(T, [p], ["line_fixed_handle"], PostConfig(face_flatness=0.0))[0])
     # a door seen from behind: its z points away from the camera and, as the door's symmetry flips z,
@@ -210,8 +212,9 @@ def test_face_snap_puts_z_on_a_flat_face_the_network_put_on_another_axis():
     # exactly away from the camera, for a class that keeps z's sign: pi about x
     R_away = R_true @ np.diag([1.0, -1.0, -1.0])
     assert _angle(face_snap(R_away, R_true[:, 2], p.mean(0), False)[:, 2], R_true[:, 2]) < 1e-6
-    with pytest.raises(ToolkitError):
-        PostConfig(face_classes=("slider_lidd",))
+    for bad in ({"face_classes": ("slider_lidd",)}, {"normal_classes": ("knob",)}):
+        with pytest.raises(ToolkitError, match="unknown GAPart class"):
+            PostConfig(**bad)
 
 
 def test_refine_poses_applies_each_step_where_it_belongs():
