@@ -42,10 +42,6 @@ def _subset(data: dict, per_class: int) -> dict:
     return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
 
 
-# the front views (0 to 65 deg off the part's outward axis, the first training stages' range) and the
-# oblique ones (65 to 88 deg, as an orbiting scan sees parts), per split
-TEST_SETS = (("seen", False), ("unseen", False), ("seen", True), ("unseen", True))
-
 
 def main_tables(per_class: int, seconds: float) -> tuple:
     from dataclasses import replace
@@ -55,13 +51,12 @@ def main_tables(per_class: int, seconds: float) -> tuple:
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import load_checkpoint
-    from safag.data import default_test_path, load_npz
+    from safag.data import default_test_path, load_npz, test_set_paths
 
     model, ck = load_checkpoint()
     md, out = [], {"checkpoint_meta": ck.get("meta", {}), "config": ck["config"]}
-    for split, oblique in TEST_SETS:
-        data = _subset(load_npz(default_test_path(split, oblique)), per_class)
-        split = f"{split}_oblique" if oblique else split
+    for split, path in test_set_paths().items():  # the front views and the oblique ones, per split
+        data = _subset(load_npz(path), per_class)
         t0 = time.perf_counter()
         T, axis = evaluate.predict_dataset(model, data)
         res = evaluate.score(T, data, axis)
@@ -200,14 +195,14 @@ def curve(paths, per_class: int) -> tuple:
 
 def compare(paths) -> tuple:
     """The bundled checkpoint and each of ``paths``, every one with its own inference steps (ensemble,
-    post-steps, hinge probe), on the four test sets (TEST_SETS, in full): rotation error per class."""
+    post-steps, hinge probe), on the four test sets (in full): rotation error per class."""
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_checkpoint
-    from safag.data import default_test_path, load_npz
+    from safag.data import load_npz, test_set_paths
 
     paths = [DEFAULT_CHECKPOINT, *(Path(p).resolve() for p in paths)]
-    sets = {(f"{s}_oblique" if o else s): load_npz(default_test_path(s, o)) for s, o in TEST_SETS}
+    sets = {name: load_npz(path) for name, path in test_set_paths().items()}
     res, meta = {}, {}
     for p in paths:
         model, _ = load_checkpoint(p)

@@ -228,6 +228,12 @@ def probe_path(train_path) -> Path:
     return Path(train_path).parent / f"{PROBE_SET}.npz"
 
 
+def test_set_paths() -> dict:
+    """The four fixed test sets by name: seen, unseen (front views), seen_oblique, unseen_oblique."""
+    return {f"{split}{'_oblique' if oblique else ''}": default_test_path(split, oblique)
+            for oblique in (False, True) for split in SPLITS}
+
+
 def default_test_path(split: str, oblique: bool = False) -> Path:
     """The fixed test set of ``split``: its front views (0 to 65 deg), or with ``oblique`` its
     oblique views (65 to 88 deg)."""

@@ -23,7 +23,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
 
     from . import evaluate
     from .checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, save_checkpoint
-    from .data import SETS, DataConfig, default_test_path, generate, load_npz
+    from .data import SETS, DataConfig, generate, load_npz, test_set_paths
 
     run_dir = Path(run_dir)
     model, ck = load_checkpoint(run_dir / "safag.pt")
@@ -42,9 +42,8 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     T, axis = evaluate.predict_dataset(model, fixed)
     fm = evaluate.score(T, fixed, axis)["mean"]
     tables = {}
-    for split, oblique in (("seen", False), ("unseen", False), ("seen", True), ("unseen", True)):
-        data = load_npz(default_test_path(split, oblique))
-        split = f"{split}_oblique" if oblique else split
+    for split, path in test_set_paths().items():
+        data = load_npz(path)
         T, axis = evaluate.predict_dataset(model, data)
         tables[split] = {"safag": evaluate.score(T, data, axis), "obb_baseline": evaluate.score(evaluate.baseline_dataset(data), data),
                          "network_only": evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)}
