@@ -84,20 +84,17 @@ def _deg(v) -> str:
 FRONT_VIEW_DEG = 65.0  # the first training stages' view range (safag/data.py)
 
 
-def view_angle_split(results: list[dict], work: Path) -> dict:
+def view_angle_split(results: list[dict], labels: dict) -> dict:
     """Per class: the median view angle of the scored part-frames (between the label's outward axis,
     safag.data.outward_axis, and the direction to the camera) and the mean rotation error vs labels
-    of the frames within FRONT_VIEW_DEG and beyond it."""
-    import eval as evaluation
-    from core.session import Session
+    of the frames within FRONT_VIEW_DEG and beyond it. ``labels``: {"TAG/PART": labels file}."""
     from safag.data import outward_axis
 
+    T = {(name, int(f["index"])): np.asarray(f["T_cp"], float) for name, lab in labels.items() for f in lab["frames"]}
     per: dict = {}
     for r in results:
-        labels = evaluation.load_labels(Session.load(work / r["tag"]))
-        T = {(n, int(f["index"])): np.asarray(f["T_cp"], float) for n, lab in labels.items() for f in lab["frames"]}
         for x in r["scores"]["frames"]:
-            G = T[x["part"], x["index"]]
+            G = T[f"{r['tag']}/{x['part']}", x["index"]]
             cos = G[:3, outward_axis(x["class"])] @ -G[:3, 3] / np.linalg.norm(G[:3, 3])
             per.setdefault(x["class"], []).append((np.degrees(np.arccos(np.clip(cos, -1, 1))), x["rot_err_deg"]))
     out = {}
@@ -212,7 +209,7 @@ def main():
                 results.append({"tag": f"{scene}-s{seed}", "scene": scene, "seed": seed, "error": traceback.format_exc(limit=3)})
     ok = [r for r in results if "error" not in r]
 
-    check = []
+    check, all_labels = [], {}
     if ok:
         import eval as evaluation
         from core.session import Session
@@ -255,7 +252,7 @@ def main():
             md.append(f"| **{name}** | | {s['rot_err_deg']:.2f} | {t['rot_err_deg']:.2f} | {s['trans_err_cm']:.2f} | "
                       f"{t['trans_err_cm']:.2f} | {100 * s['acc_10deg10cm']:.1f}% | {100 * t['acc_10deg10cm']:.1f}% | "
                       f"{100 * s['acc_5deg5cm']:.1f}% | {100 * t['acc_5deg5cm']:.1f}% |")
-    views = view_angle_split(ok, a.work)
+    views = view_angle_split(ok, all_labels)
     md += ["", f"By view angle (between the label's outward axis, z or a drawer's x, and the direction to the camera): "
            f"the model's mean rotation error vs labels for the part-frames within {FRONT_VIEW_DEG:g} deg (the first "
            "training stages' range) and beyond it.", "",
