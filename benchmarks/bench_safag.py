@@ -481,7 +481,7 @@ def post_grid(per_class_train: int = 250) -> tuple:
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import load_checkpoint
-    from safag.data import DATA_DIR, default_test_path, load_npz
+    from safag.data import DATA_DIR, load_npz, test_set_paths
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
     from safag.post import (PostConfig, dominant_plane, front_snap, hinge_features, logistic_regression,
@@ -490,11 +490,8 @@ def post_grid(per_class_train: int = 250) -> tuple:
     model, ck = load_checkpoint()
     train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
     tn = train_path.stem
-    sets = {"train": _subset(load_npz(train_path), per_class_train),
-            "test_seen": load_npz(default_test_path("seen")), "test_unseen": load_npz(default_test_path("unseen")),
-            "train_oblique": load_npz(DATA_DIR / "train_seen_oblique.npz"),
-            "test_seen_oblique": load_npz(default_test_path("seen", True)),
-            "test_unseen_oblique": load_npz(default_test_path("unseen", True))}
+    sets = {"train": _subset(load_npz(train_path), per_class_train), "train_oblique": load_npz(DATA_DIR / "train_seen_oblique.npz"),
+            **{f"test_{name}": load_npz(path) for name, path in test_set_paths().items()}}
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
     # the network on the largest ensemble's draws once; a smaller ensemble is a prefix of them
     kmax, n = max(SUBSETS_GRID), model.cfg.n_points
