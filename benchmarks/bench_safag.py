@@ -529,7 +529,8 @@ def post_grid(per_class_train: int = 250) -> tuple:
                 f"{' **chosen**' if m == subsets else ''} | {ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | "
                 f"{ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} | {ens_score[m]['test_seen_oblique']:.2f} | "
                 f"{ens_score[m]['test_unseen_oblique']:.2f} |" for m in SUBSETS_GRID]
-    base_cfg = replace(PostConfig(), subsets=subsets, face_flatness=0.0)  # the face snap is chosen after the blend
+    # the grid starts from step 1 on every class without the face snap, whatever today's defaults: both are chosen below
+    base_cfg = replace(PostConfig(), subsets=subsets, face_flatness=0.0, normal_classes=CLASS_NAMES)
     # the plane fits do not depend on the blend's settings: once per sample and weighting
     fits = {}
     for wname in POST_GRID["normal_weighting"]:
