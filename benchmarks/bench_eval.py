@@ -3,6 +3,9 @@
     .venv/bin/python benchmarks/bench_eval.py            # 5 scenes x seeds 0,1 x 60 frames, half resolution, + demo
     .venv/bin/python benchmarks/bench_eval.py --quick    # seed 0 only
     .venv/bin/python benchmarks/bench_eval.py --frames 120 --scale 1   # full-size scans (hours on 2 cores)
+    .venv/bin/python benchmarks/bench_eval.py --prepare --work runs/bench_eval_dev --seeds 2,3,4 --scenes drawer_cabinet,storage_box
+    .venv/bin/python benchmarks/bench_eval.py --mount-grid --work runs/bench_eval_dev --seeds 2,3,4 --scenes drawer_cabinet,storage_box
+                     # how the handle mount rule's settings were chosen: on dev scans, not the benchmark's
 
 Sessions are kept under runs/bench_eval/ (gitignored); a re-run skips the stages that are current
 (`--fresh` deletes them first). The demo is always timed from scratch in its own folder.
@@ -107,29 +110,82 @@ def view_angle_split(results: list[dict], labels: dict) -> dict:
     return out
 
 
-def handle_rule_effect(results: list[dict]) -> dict | None:
-    """Doors' scores with and without the eval stage's handle rule, over the sessions it acted in."""
+def scene_rules_effect(results: list[dict]) -> dict | None:
+    """The classes the eval stage's scene rules touch, scored with and without them, over the sessions
+    where a rule acted; and how often each rule decided."""
     from eval.scoring import summarize_scores
-    from safag.scene import DOOR_CLASS
+    from safag.scene import DOOR_CLASS, HANDLE_CLASSES, HOST_CLASSES
 
-    runs = [r for r in results if r.get("no_handle_rule")]
+    runs = [r for r in results if r.get("no_scene_rules")]
     if not runs:
         return None
+    classes = (*HOST_CLASSES, *HANDLE_CLASSES)
 
-    def doors(r, src):
-        return ([{**x, "part": f"{r['tag']}/{x['part']}"} for x in src["frames"] if x["class"] == DOOR_CLASS],
-                [{**x, "part": f"{r['tag']}/{x['part']}"} for x in src["missing"] if x["class"] == DOOR_CLASS])
+    def tagged(r, rows):
+        return [{**x, "part": f"{r['tag']}/{x['part']}"} for x in rows if x["class"] in classes]
 
     out = {}
-    for name, key in (("with", "scores"), ("without", "no_handle_rule")):
-        rows, missing = [], []
-        for r in runs:
-            a, b = doors(r, r[key])
-            rows, missing = rows + a, missing + b
-        out[name] = summarize_scores(rows, missing)["per_class"][DOOR_CLASS]
-    dec = [d for r in runs for d in r["no_handle_rule"]["decisions"]]
-    out.update(sessions=[r["tag"] for r in runs], decided=len(dec), turned=sum(d["turned"] for d in dec))
+    for name, key in (("with", "scores"), ("without", "no_scene_rules")):
+        s = summarize_scores([x for r in runs for x in tagged(r, r[key]["frames"])],
+                             [x for r in runs for x in tagged(r, r[key]["missing"])])
+        out[name] = {c: v for c, v in s["per_class"].items() if v.get("n")}
+    door = [d for r in runs for d in r["no_scene_rules"]["handle_rule"]]
+    mount = [d for r in runs for d in r["no_scene_rules"]["mount_rule"]]
+    out.update(sessions=[r["tag"] for r in runs], door_decided=len(door), door_turned=sum(d["turned"] for d in door),
+               handles_on_front=len(mount), drawers_set=sum(d["drawer_set"] for d in mount),
+               n_doors=out["without"].get(DOOR_CLASS, {}).get("n", 0))
     return out
+
+
+MOUNT_GRID = {"radius_m": (0.05, 0.07, 0.08, 0.10, 0.12), "min_points": (20, 40)}  # fewer than 20 points: too few for a plane
+
+
+def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
+    """The handle mount rule (safag.scene.MountRule) over MOUNT_GRID on ``sessions`` (their eval run
+    without the rule first): the mean of the rotation errors of the classes it sets, each class once."""
+    from dataclasses import replace
+
+    import eval as evaluation
+    from core.session import Session
+    from eval.scoring import score_frames
+    from safag.scene import BAR_HANDLE, DRAWER_CLASS, MountRule
+
+    classes = (DRAWER_CLASS, BAR_HANDLE, "round_fixed_handle")
+    runs = []
+    for d in sessions:
+        print(f"[bench_eval] mount grid: eval without the rule in {d.name}", flush=True)
+        evaluation.run(d, evaluation.EvalConfig(mount_rule=False), out_dir=d / "eval_no_mount_rule")
+        s = Session.load(d)
+        labels = evaluation.load_labels(s)
+        items, _ = evaluation.segment_all(s, labels, evaluation.EvalConfig())
+        runs.append((labels, items, evaluation.read_predictions(d / "eval_no_mount_rule" / "predictions.json")[1]))
+
+    def score(rule):
+        err: dict = {c: [] for c in classes}
+        for labels, items, preds in runs:
+            new = evaluation.mount_rule(items, preds, rule)[0] if rule else preds
+            for r in score_frames(labels, new)[0]:
+                if r["class"] in classes:
+                    err[r["class"]].append(r["rot_err_deg"])
+        per = {c: float(np.mean(v)) for c, v in err.items() if v}
+        return {**per, "mean": float(np.mean(list(per.values())))}
+
+    rows = [{"rule": "off", **score(None)}]
+    for rad in MOUNT_GRID["radius_m"]:
+        for mp in MOUNT_GRID["min_points"]:
+            rows.append({"radius_m": rad, "min_points": mp, **score(replace(MountRule(), radius_m=rad, min_points=mp))})
+    best = min(rows[1:], key=lambda r: r["mean"])
+    default = MountRule()
+    md = [f"The handle mount rule (safag/scene.py) on {len(sessions)} dev scans ({', '.join(d.name for d in sessions)}; "
+          "not the benchmark's seeds): the mean rotation error vs labels of each class it sets (deg), by the radius of the "
+          "host points around the handle and the fewest of them. Lowest mean: radius "
+          f"{best['radius_m']:g} m, {best['min_points']} points; MountRule's defaults: {default.radius_m:g} m, {default.min_points}.", "",
+          "| radius (m) | min points | " + " | ".join(classes) + " | mean |", "|---" * (len(classes) + 3) + "|"]
+    for r in rows:
+        head = "| off | |" if "rule" in r else f"| {r['radius_m']:g} | {r['min_points']} |"
+        mark = " **lowest**" if r is best else ""
+        md.append(head + " " + " | ".join(f"{r.get(c, float('nan')):.2f}" for c in classes) + f" | {r['mean']:.2f}{mark} |")
+    return "\n".join(md), {"sessions": [d.name for d in sessions], "rows": rows, "lowest": best}
 
 
 def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, checkpoint=None) -> dict:
@@ -152,14 +208,15 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, ch
         tl = truth_labels(s, evaluation.load_labels(s))
         preds = evaluation.read_predictions(work / tag / "eval" / "predictions.json")[1]
         vt["missing"] = score_frames(tl, preds)[1]
-    no_rule = None
-    if res["scores"].get("handle_rule"):  # a session where handles set doors' sides: the same eval without
+    no_rules = None
+    if res["scores"].get("handle_rule") or res["scores"].get("mount_rule"):  # a rule acted: the same eval without
         import eval as evaluation
 
-        sc = evaluation.run(work / tag, evaluation.EvalConfig(handle_rule=False), checkpoint=checkpoint,
-                            out_dir=work / tag / "eval_no_handle_rule")
-        no_rule = {"frames": sc["frames"], "missing": sc["missing"], "decisions": res["scores"]["handle_rule"]}
-    return {"no_handle_rule": no_rule, "tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
+        sc = evaluation.run(work / tag, evaluation.EvalConfig(handle_rule=False, mount_rule=False), checkpoint=checkpoint,
+                            out_dir=work / tag / "eval_no_scene_rules")
+        no_rules = {"frames": sc["frames"], "missing": sc["missing"], "handle_rule": res["scores"].get("handle_rule", []),
+                    "mount_rule": res["scores"].get("mount_rule", [])}
+    return {"no_scene_rules": no_rules, "tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
             "stages": [{k: v for k, v in st.items() if k != "result"} for st in res["stages"]],
             "label_errors": {k: v for k, v in (res["label_errors"] or {}).items() if k != "frames"},
             "scores": {"frames": res["scores"]["frames"], "missing": res["scores"]["missing"],
@@ -179,6 +236,7 @@ def main():
     ap.add_argument("--no-demo", action="store_true", help="skip timing the demo")
     ap.add_argument("--checkpoint", type=Path, default=None, help="a SAFAG checkpoint (default: the bundled one)")
     ap.add_argument("--prepare", action="store_true", help="only bring the sessions up to their labels (no model), then stop")
+    ap.add_argument("--mount-grid", action="store_true", help="how the handle mount rule's settings were chosen (on prepared sessions)")
     a = ap.parse_args()
     seeds = [int(s) for s in (a.seeds or ("0" if a.quick else "0,1")).split(",")]
     frames, scale = a.frames, a.scale
@@ -197,6 +255,15 @@ def main():
                     run_demo(a.work / tag, scene=scene, frames=frames, seed=seed, scale=scale, skip_eval=True)
                 except ToolkitError as e:
                     print(f"[bench_eval] {tag} failed: {e}", flush=True)
+        return
+
+    if a.mount_grid:
+        dirs = [a.work / f"{sc}-s{seed}-f{frames}-x{scale:g}" for seed in seeds for sc in a.scenes.split(",")]
+        missing = [str(d) for d in dirs if not (d / "gt" / "labels").is_dir()]
+        if missing:
+            sys.exit(f"bench_eval --mount-grid: no labels in {', '.join(missing)}; run the same command with --prepare first")
+        md, data = mount_grid(dirs)
+        print(write_result("eval_mount", "Evaluation: how the handle mount rule's settings were chosen", md, data))
         return
 
     results = []
@@ -260,14 +327,20 @@ def main():
            "|---|---|---|---|---|"]
     md += [f"| {c} | {v['median_view_deg']:.0f} | {v['n_front']} / {v['n_oblique']} | {_deg(v['rot_err_front_deg'])} | "
            f"{_deg(v['rot_err_oblique_deg'])} |" for c, v in views.items()]
-    rule = handle_rule_effect(ok)
+    rule = scene_rules_effect(ok)
     if rule:
-        w, wo = rule["with"], rule["without"]
-        md += ["", f"The eval stage's door handle rule (docs/eval.md) set the hinge side in {rule['decided']} of "
-               f"{wo['n']} door part-frames ({', '.join(rule['sessions'])}) and turned {rule['turned']}: hinge_door "
-               f"vs labels {wo['rot_err_deg']:.2f} deg without it, {w['rot_err_deg']:.2f} with it (10deg10cm "
-               f"{100 * wo['acc_10deg10cm']:.1f}% -> {100 * w['acc_10deg10cm']:.1f}%; median "
-               f"{wo['rot_err_median_deg']:.1f} -> {w['rot_err_median_deg']:.1f} deg)."]
+        md += ["", "The eval stage's scene rules (docs/eval.md), over the sessions where one acted "
+               f"({', '.join(rule['sessions'])}): {rule['handles_on_front']} handle part-frames were found on their "
+               f"host's front (the handle mount rule), which also set {rule['drawers_set']} drawer part-frames; the door "
+               f"handle rule set the hinge side in {rule['door_decided']} of {rule['n_doors']} door part-frames and "
+               f"turned {rule['door_turned']}. The classes they touch, vs labels, without and with the rules:", "",
+               "| class | part-frames | Re without (deg) | Re with (deg) | median without / with (deg) | 10deg10cm without / with |",
+               "|---|---|---|---|---|---|"]
+        for c, wo in rule["without"].items():
+            w = rule["with"][c]
+            md.append(f"| {c} | {wo['n']} | {wo['rot_err_deg']:.2f} | {w['rot_err_deg']:.2f} | "
+                      f"{wo['rot_err_median_deg']:.1f} / {w['rot_err_median_deg']:.1f} | "
+                      f"{100 * wo['acc_10deg10cm']:.1f}% / {100 * w['acc_10deg10cm']:.1f}% |")
     md += ["", "Labels against the truth, per session (median rotation / translation error over visible frames):", "",
            "| session | parts | label rot median (deg) | label trans median (mm) | flagged part-frames | stages run now (s) |",
            "|---|---|---|---|---|---|"]
@@ -300,8 +373,8 @@ def main():
             md += ["| stage | time (s) |", "|---|---|"] + [f"| {s['name']} | {s['time_s']:.1f} |" for s in demo["stages"]]
             md.append(f"| **total** | **{demo['total_s']:.1f}** |")
     md += ["", f"Benchmark run time {time.perf_counter() - t_all:.0f} s, peak memory {peak_rss_mb():.0f} MB."]
-    data = {"frames": frames, "scale": scale, "seeds": seeds, "handle_rule": rule, "by_view_angle": views,
-            "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth", "no_handle_rule")}
+    data = {"frames": frames, "scale": scale, "seeds": seeds, "scene_rules": rule, "by_view_angle": views,
+            "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth", "no_scene_rules")}
                                                           for r in results],
             "pooled_vs_labels": {k: v for k, v in lab.items() if k != "per_part"},
             "pooled_vs_truth": {k: v for k, v in tru.items() if k != "per_part"}, "scorer_check": check, "demo": demo}

@@ -31,6 +31,7 @@ class EvalConfig:
     batch_size: int = 32  # parts per model call
     model_subsets: int = 0  # the model's point-subset ensemble (safag/ensemble.py): 0 keeps the checkpoint's own
                             # (4 draws); 1 is about 3x faster and some degrees less accurate (BENCHMARKS.md)
+    mount_rule: bool = True   # a fixed handle's z and a drawer's axes from the front the handle stands on (safag/scene.py)
     handle_rule: bool = True  # a door's hinge side from the handle seen on it in the same frame (safag/scene.py)
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
@@ -126,18 +127,57 @@ def predict_items(items: list[dict], checkpoint, cfg: EvalConfig, progress=None)
     return preds
 
 
+def _by_frame(items: list[dict]) -> dict[int, list[dict]]:
+    by_frame: dict[int, list] = {}
+    for it in items:
+        by_frame.setdefault(it["index"], []).append(it)
+    return by_frame
+
+
+def mount_rule(items: list[dict], predictions: dict, rule=None) -> tuple[dict, list[dict]]:
+    """Each fixed handle's z, and its drawer's axes, from the front the handle stands on
+    (safag/scene.py). A handle takes the host whose front around it has the most points; a drawer
+    takes the handle most of its points surround. Returns the predictions (a new dict) and one record
+    per handle-frame on a front: {"part" (the handle), "host", "index", "drawer_set"}. ``rule``: a
+    ``safag.scene.MountRule`` (None: its defaults)."""
+    from safag.scene import (DRAWER_CLASS, HANDLE_CLASSES, HOST_CLASSES, MountRule, drawer_on_front, front_at_handle,
+                             handle_on_front)
+
+    rule = rule or MountRule()
+    out = {name: dict(per) for name, per in predictions.items()}
+    decisions = []
+    for idx, its in sorted(_by_frame(items).items()):
+        hosts = [it for it in its if it["class"] in HOST_CLASSES]
+        on: list[tuple] = []  # (handle, host, front)
+        for h in (it for it in its if it["class"] in HANDLE_CLASSES):
+            fronts = [(host, front_at_handle(host["points_c"], h["points_c"].mean(0), rule)) for host in hosts]
+            fronts = [(host, f) for host, f in fronts if f is not None]
+            if fronts:
+                host, f = max(fronts, key=lambda hf: hf[1].n_points)
+                on.append((h, host, f))
+                out[h["part"]][idx] = handle_on_front(out[h["part"]][idx], h["points_c"], f.normal_c, h["class"])
+        set_by = {}  # drawer part -> the handle that set it
+        for host in (it for it in hosts if it["class"] == DRAWER_CLASS):
+            mine = [(h, f) for h, hh, f in on if hh is host]
+            if mine:
+                h, f = max(mine, key=lambda hf: hf[1].n_points)
+                out[host["part"]][idx] = drawer_on_front(out[host["part"]][idx], host["points_c"], f.normal_c, f.offset_m,
+                                                         rule)
+                set_by[host["part"]] = h["part"]
+        decisions += [{"part": h["part"], "host": host["part"], "index": idx,
+                       "drawer_set": set_by.get(host["part"]) == h["part"]} for h, host, _ in on]
+    return out, decisions
+
+
 def handle_side_rule(items: list[dict], predictions: dict) -> tuple[dict, list[dict]]:
     """Each door's hinge side from the handles segmented in the same frame (safag/scene.py).
     Returns the predictions (a new dict) and one record per decided door-frame:
     {"part", "index", "handle", "turned"}."""
     from safag.scene import DOOR_CLASS, HANDLE_CLASSES, door_side_from_handles
 
-    by_frame: dict[int, list] = {}
-    for it in items:
-        by_frame.setdefault(it["index"], []).append(it)
     out = {name: dict(per) for name, per in predictions.items()}
     decisions = []
-    for idx, its in sorted(by_frame.items()):
+    for idx, its in sorted(_by_frame(items).items()):
         handles = [it for it in its if it["class"] in HANDLE_CLASSES]
         if not handles:
             continue
@@ -217,6 +257,9 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
         preds = predict_items(items, checkpoint, cfg, progress) if items else {}
         method = f"SAFAG ({Path(checkpoint).name if checkpoint else 'bundled checkpoint'})"
         source = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
+        if cfg.mount_rule:
+            preds, source["mount_rule"] = mount_rule(items, preds)
+            method += " + handle mount rule"
         if cfg.handle_rule:
             preds, source["handle_rule"] = handle_side_rule(items, preds)
             method += " + door handle rule"

@@ -174,6 +174,10 @@ def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
     o = summ["overall"]
     notes = [f"{o.get('n', 0)} part-frames scored", f"{o.get('n_missing', 0)} without a prediction",
              f"{o.get('n_flagged', 0)} with a flagged label", f"{len(skipped)} skipped (too few segmented points)"]
+    if "mount_rule" in scores:
+        mount = scores["mount_rule"]
+        notes.append(f"{len(mount)} handle part-frames set from their host's front "
+                     f"({sum(r['drawer_set'] for r in mount)} drawer part-frames with them)")
     if "handle_rule" in scores:
         rule = scores["handle_rule"]
         notes.append(f"door hinge side set by a handle in {len(rule)} part-frames "

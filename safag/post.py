@@ -33,6 +33,14 @@ only ``n_points`` of them).
    ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
    it), by the smallest rotation.
 
+4. **Edge snap.** Doors, lids and drawer fronts are rectangles, and a visible outline's straight
+   edges give the in-plane axes to a degree or two, where the network's are often tilted by 5-30 deg
+   (docs/model.md). Seen along the axis the front faces (z; a drawer's x, on its front plane's
+   RANSAC inliers from step 3 only), the smallest rectangle around the points (OpenCV's
+   ``minAreaRect``) gives the edge directions, and the pose turns about that axis onto the nearest
+   one, by at most ``edge_max_turn_deg``. Past 45 deg off the nearest edge is the other one: the
+   snap cannot fix a network that swapped the two in-plane axes. Applied to ``edge_classes``.
+
 ``PostConfig`` also holds the point-subset ensemble's size (safag/ensemble.py), which runs before
 these steps. Settings were chosen on train_seen and train_seen_oblique, never a test set
 (``benchmarks/bench_safag.py --post-grid``).
@@ -84,6 +92,8 @@ class PostConfig:
     front_iterations: int = 500      # RANSAC iterations
     front_min_inliers: float = 0.3   # the plane must hold this share of the points
     front_guard_deg: float = 60.0    # and lie further than this from the pose's z
+    edge_classes: tuple = ()         # step 4's classes: a rectangle's edges set the in-plane axes (see edge_snap)
+    edge_max_turn_deg: float = 45.0  # step 4 turns by at most this (45: always onto the nearest edge)
 
     def __post_init__(self):
         for name in ("subsets", "max_points"):
@@ -91,7 +101,7 @@ class PostConfig:
                 raise ToolkitError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not self.face_flatness >= 0:
             raise ToolkitError(f"face_flatness must be >= 0 (0: off), got {self.face_flatness!r}")
-        for name in (*self.face_classes, *self.normal_classes):
+        for name in (*self.face_classes, *self.normal_classes, *self.edge_classes):
             get_class(name)  # an unknown class name raises, naming the known ones
         if self.normal_weighting not in NORMAL_WEIGHTINGS:
             raise ToolkitError(f"normal_weighting must be one of {NORMAL_WEIGHTINGS}, got {self.normal_weighting!r}")
@@ -273,18 +283,27 @@ def hinge_side_fix(R_cp: np.ndarray, points_c: np.ndarray, probe: dict) -> np.nd
     return R_cp
 
 
-def dominant_plane(points_c: np.ndarray, distance_m: float = 0.004, iterations: int = 500, seed: int = 0) -> tuple:
-    """(unit normal (3,) signed towards the camera at the origin, share of the points within
-    ``distance_m`` of it) of the largest plane RANSAC (Open3D) finds in (N, 3) points; seeded, so
-    the same input gives the same plane."""
+def ransac_plane(points_c: np.ndarray, distance_m: float = 0.004, iterations: int = 500, seed: int = 0) -> tuple:
+    """(unit normal (3,) signed towards the camera at the origin, offset_m, inlier mask (N,)) of the
+    largest plane RANSAC (Open3D) finds in (N, 3) points: the plane is ``normal @ x = offset_m``.
+    Seeded, so the same input gives the same plane."""
     import open3d as o3d
 
     p = _as_points(points_c)
     o3d.utility.random.seed(seed)
     plane, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).segment_plane(distance_m, 3, iterations)
-    n = np.asarray(plane[:3], float)
-    n /= np.linalg.norm(n)
-    return (n if n @ p.mean(0) < 0 else -n), len(inliers) / len(p)
+    scale = float(np.linalg.norm(plane[:3]))
+    n, offset = np.asarray(plane[:3], float) / scale, -float(plane[3]) / scale
+    mask = np.zeros(len(p), bool)
+    mask[np.asarray(inliers, int)] = True
+    return (n, offset, mask) if n @ p.mean(0) < 0 else (-n, -offset, mask)
+
+
+def dominant_plane(points_c: np.ndarray, distance_m: float = 0.004, iterations: int = 500, seed: int = 0) -> tuple:
+    """(unit normal (3,) signed towards the camera at the origin, share of the points within
+    ``distance_m`` of it) of the largest plane RANSAC finds in (N, 3) points (``ransac_plane``)."""
+    n, _, mask = ransac_plane(points_c, distance_m, iterations, seed)
+    return n, float(mask.mean())
 
 
 def front_snap(R_cp: np.ndarray, normal_c: np.ndarray, inlier_share: float, cfg: PostConfig = PostConfig()) -> np.ndarray:
@@ -311,6 +330,39 @@ def face_snap(R_cp: np.ndarray, normal_c: np.ndarray, centroid_c: np.ndarray, z_
     return smallest_rotation(R_cp[:, 2], n) @ R_cp
 
 
+def edge_angle_deg(R_cp: np.ndarray, points_c: np.ndarray, axis: int = 2) -> float:
+    """The turn about the pose's ``axis`` (deg, in [-45, 45)) that puts the next axis (y about x,
+    x about z) on the nearest edge of the smallest rectangle (OpenCV's minAreaRect) around the points
+    seen along ``axis``: a rectangular part's outline gives its in-plane axes to a degree or two where
+    the network's are tilted."""
+    import cv2
+
+    p = _as_points(points_c)
+    a, b = (axis + 1) % 3, (axis + 2) % 3  # right-handed: a turn about ``axis`` takes a towards b
+    uv = ((p - p.mean(0)) @ R_cp[:, [a, b]]).astype(np.float32)
+    (_, _), (_, _), angle = cv2.minAreaRect(uv)
+    return float((angle + 45.0) % 90.0 - 45.0)
+
+
+def edge_snap(R_cp: np.ndarray, points_c: np.ndarray, axis: int = 2, max_turn_deg: float = 45.0) -> np.ndarray:
+    """``R_cp`` turned about its ``axis`` by ``edge_angle_deg`` where that is at most ``max_turn_deg``."""
+    ang = edge_angle_deg(R_cp, points_c, axis)
+    if abs(ang) > max_turn_deg:
+        return R_cp
+    return R_cp @ rot_axis_angle(np.eye(3)[axis], np.radians(ang))
+
+
+def edge_step(R_cp: np.ndarray, points_c: np.ndarray, cls_name: str, front_mask: np.ndarray | None,
+              cfg: PostConfig = PostConfig()) -> np.ndarray:
+    """Step 4 for one part: the edge snap about the axis its front is seen along (a drawer's x, on
+    its front plane's points ``front_mask`` where step 3 found one; z for the others)."""
+    if cls_name == cfg.front_class:
+        if front_mask is None or front_mask.sum() < 3:
+            return R_cp
+        return edge_snap(R_cp, points_c[front_mask], 0, cfg.edge_max_turn_deg)
+    return edge_snap(R_cp, points_c, 2, cfg.edge_max_turn_deg)
+
+
 def flips_z(cls_name: str) -> bool:
     """Whether the class's symmetry group holds a rotation taking z to -z (CONVENTIONS.md table)."""
     c = get_class(cls_name)
@@ -328,7 +380,7 @@ def normal_step(R_cp: np.ndarray, normal_c: np.ndarray, flatness: float, centroi
 
 
 def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = PostConfig(), hinge_probe: dict | None = None) -> np.ndarray:
-    """The three steps on (B, 4, 4) poses of B parts (``points_list[i]`` (N_i, 3), ``class_names[i]``); a copy."""
+    """The four steps on (B, 4, 4) poses of B parts (``points_list[i]`` (N_i, 3), ``class_names[i]``); a copy."""
     T = np.array(T_cp, float, copy=True)
     if len(T) != len(points_list) or len(T) != len(class_names):
         raise ShapeError(f"{len(T)} poses, {len(points_list)} point sets, {len(class_names)} classes")
@@ -342,7 +394,10 @@ def refine_poses(T_cp: np.ndarray, points_list, class_names, cfg: PostConfig = P
             w = pixel_area_weights(p, cfg.normal_k, cfg.min_incidence_cos) if cfg.normal_weighting == "area" else None
             n, f = plane_normal(p, cfg.robust_iters, cfg.robust_k, w)
             T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, p.mean(0), name, cfg)
+        front = None
         if cfg.front_snap and name == cfg.front_class:
-            n, share = dominant_plane(p, cfg.front_ransac_m, cfg.front_iterations)
-            T[i, :3, :3] = front_snap(T[i, :3, :3], n, share, cfg)
+            n, _, front = ransac_plane(p, cfg.front_ransac_m, cfg.front_iterations)
+            T[i, :3, :3] = front_snap(T[i, :3, :3], n, float(front.mean()), cfg)
+        if name in cfg.edge_classes:
+            T[i, :3, :3] = edge_step(T[i, :3, :3], p, name, front, cfg)
     return T

@@ -1,6 +1,6 @@
 """SAFAG's geometric post-steps (safag/post.py): the pixel-area weights and the robust plane normal,
 the flatness-weighted blend towards it, the hinge-side probe and fix, the drawer front snap, and
-their round trip through a checkpoint."""
+the edge snap, and their round trip through a checkpoint."""
 import numpy as np
 import pytest
 import torch
@@ -9,8 +9,9 @@ from scipy.spatial.transform import Rotation
 from core.errors import ShapeError, ToolkitError
 from core.se3 import geodesic_angle_deg, is_rigid
 from safag.config import SafagConfig
-from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, face_snap, fit_hinge_probe, flips_z, front_snap, hinge_frame,
-                        hinge_side_fix, pixel_area_weights, plane_normal, refine_poses)
+from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, edge_angle_deg, edge_snap, face_snap,
+                        fit_hinge_probe, flips_z, front_snap, hinge_frame, hinge_side_fix, pixel_area_weights, plane_normal,
+                        refine_poses)
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
 
@@ -353,3 +354,42 @@ def test_front_snap_turns_a_drawer_onto_its_front_and_skips_the_floor():
     assert np.allclose(front_snap(R_pred, n2, share2), R_pred)
     # too small a plane: left alone
     assert np.allclose(front_snap(R_pred, n, 0.1), R_pred)
+
+
+def _about(R, axis, deg):
+    return R @ Rotation.from_rotvec(np.eye(3)[axis] * np.radians(deg)).as_matrix()
+
+
+def test_edge_snap_puts_the_in_plane_axes_on_a_rectangle_s_edges():
+    rng = np.random.default_rng(20)
+    R_true = _facing(21)
+    # a 30 x 20 cm lid (2 mm noise), part of it hidden: the outline's straight edges still give the axes
+    q = np.c_[rng.uniform(-0.15, 0.15, 3000), rng.uniform(-0.10, 0.10, 3000), rng.normal(0, 0.002, 3000)]
+    q = q[~((q[:, 0] > 0.05) & (q[:, 1] > 0.0))]  # an occluded corner
+    p = q @ R_true.T + [0.0, 0.0, 0.7]
+    for tilt in (-30.0, -8.0, 12.0, 40.0):
+        R = _about(R_true, 2, tilt)
+        assert abs(edge_angle_deg(R, p) + tilt) < 1.0, tilt  # the turn back, to the sampling's ~0.5 deg
+        assert geodesic_angle_deg(edge_snap(R, p), R_true) < 1.0, tilt
+    # past 45 deg the nearest edge is the other one: the snap lands 90 deg off, which max_turn_deg guards
+    assert abs(geodesic_angle_deg(edge_snap(_about(R_true, 2, 60.0), p), R_true) - 90) < 1.0
+    R = _about(R_true, 2, 12.0)
+    assert np.allclose(edge_snap(R, p, max_turn_deg=10.0), R)
+    # about x, for a drawer front seen along its pull axis (front: part y-z plane)
+    front = np.c_[rng.normal(0, 0.001, 2000), rng.uniform(-0.15, 0.15, 2000), rng.uniform(-0.05, 0.05, 2000)] @ R_true.T
+    assert geodesic_angle_deg(edge_snap(_about(R_true, 0, 15.0), front, axis=0), R_true) < 1.0
+
+
+def test_refine_poses_edge_step_on_its_classes_and_a_drawer_s_front_only():
+    R_true = Rotation.from_euler("xy", [-20.0, 15.0], degrees=True).as_matrix() @ np.array([[0.0, 1, 0], [0, 0, -1], [-1, 0, 0]])
+    p = _drawer(R_true, floor_share=0.3)
+    T = np.stack([np.eye(4)] * 2)
+    T[:, :3, :3] = _about(R_true, 0, 20.0)  # x right, the front's edges 20 deg off
+    cfg = PostConfig(normal_blend=False, edge_classes=("slider_drawer",))
+    out = refine_poses(T, [p, p], ["slider_drawer", "hinge_knob"], cfg)
+    assert geodesic_angle_deg(out[0, :3, :3], R_true) < 1.0  # on the front's points: the tray floor is left out
+    assert np.allclose(out[1], T[1])  # not one of edge_classes
+    without = PostConfig(normal_blend=False, edge_classes=())
+    assert geodesic_angle_deg(refine_poses(T[:1], [p], ["slider_drawer"], without)[0, :3, :3], R_true) > 19
+    with pytest.raises(ToolkitError):
+        PostConfig(edge_classes=("drawer",))
