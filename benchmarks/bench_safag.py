@@ -445,6 +445,8 @@ def _class_balanced_diff(err_a, err_b, cls) -> tuple:
 
 FACE_GRID = (0.0, 0.1, 0.2, 0.3, 0.5)  # the face snap's flatness threshold (0: off)
 FRONT_GRID = {"front_guard_deg": (30.0, 45.0, 60.0), "front_min_inliers": (0.3, 0.5, 0.7)}
+EDGE_GRID = (10.0, 20.0, 45.0)  # the edge snap's largest turn (deg)
+EDGE_CANDIDATES = ("hinge_door", "hinge_lid", "slider_drawer", "line_fixed_handle", "hinge_handle")  # parts with straight outlines
 SUBSETS_GRID = (1, 3, 4)  # a stored sample of 1024 points holds 4 disjoint draws of 256; a medoid of 2 is the first
 
 
@@ -472,7 +474,10 @@ def post_grid(per_class_train: int = 250) -> tuple:
     2c. Per class, step 1 (blend and face snap) on or off: on where the class's score is lower with it.
     3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID), or the snap off:
        the lowest score of the drawers' means, on the chosen blend's poses.
-    4. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
+    4. The edge snap (step 4): its largest turn (EDGE_GRID) by the score of the candidate classes'
+       mean with all of them on, on the poses of steps 1 and 3 as chosen; then per class, on where
+       the class's score is lower with it.
+    5. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
     import itertools
     from dataclasses import replace
 
@@ -484,8 +489,8 @@ def post_grid(per_class_train: int = 250) -> tuple:
     from safag.data import DATA_DIR, load_npz, test_set_paths
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
-    from safag.post import (PostConfig, dominant_plane, front_snap, hinge_features, logistic_regression,
-                            normal_step, pixel_area_weights, plane_normal)
+    from safag.post import (PostConfig, dominant_plane, edge_step, front_snap, hinge_features, logistic_regression,
+                            normal_step, pixel_area_weights, plane_normal, ransac_plane, refine_poses)
 
     model, ck = load_checkpoint()
     train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
@@ -668,6 +673,46 @@ def post_grid(per_class_train: int = 250) -> tuple:
                                                for k, v in out["front_plane_vs_x_deg"].items()) + ".\n\n"
               f"| guard (deg) | min inlier share | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
               "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(front_rows))
+    # step 4, the edge snap, on the poses of steps 1 and 3 as chosen (the hinge step is a turn about z: it commutes)
+    step_cfg = replace(blend_cfg, **{k: fbest[k] for k in FRONT_GRID}, front_snap=out["chosen"]["front_snap"],
+                       hinge_side=False, edge_classes=())
+    stepped = {k: refine_poses(raw[k], d["points"], names[k], step_cfg) for k, d in sets.items()}
+    fronts = {k: {i: ransac_plane(d["points"][i], step_cfg.front_ransac_m, step_cfg.front_iterations)[2]
+                  for i, c in enumerate(names[k]) if c == step_cfg.front_class} for k, d in sets.items()}
+
+    def edged(k, turn):
+        T, cfg = stepped[k].copy(), replace(step_cfg, edge_max_turn_deg=turn)
+        for i, c in enumerate(names[k]):
+            if c in EDGE_CANDIDATES:
+                T[i, :3, :3] = edge_step(T[i, :3, :3], sets[k]["points"][i], c, fronts[k].get(i), cfg)
+        return T
+
+    def per_class(T, k):
+        pc = evaluate.score(T, sets[k])["per_class"]
+        return {c: pc[c]["rot_err_deg"] for c in EDGE_CANDIDATES}
+
+    edge_off = {k: per_class(stepped[k], k) for k in sets}
+    out["edge_grid"] = [{"edge_max_turn_deg": t, **{k: per_class(edged(k, t), k) for k in sets}} for t in EDGE_GRID]
+
+    def cand_mean(r, k):
+        return float(np.mean(list(r[k].values())))
+
+    ebest = min(out["edge_grid"], key=lambda r: pick({k: cand_mean(r, k) for k in ("train", "train_oblique")}))
+    kept = tuple(c for c in EDGE_CANDIDATES
+                 if pick({k: ebest[k][c] for k in ("train", "train_oblique")}) < pick({k: edge_off[k][c] for k in ("train", "train_oblique")}))
+    out["chosen"].update(edge_max_turn_deg=ebest["edge_max_turn_deg"], edge_classes=kept)
+    edge_rows = [f"| {c} | " + " | ".join(f"{edge_off[k][c]:.2f} / " + " / ".join(f"{r[k][c]:.2f}" for r in out["edge_grid"])
+                                          for k in ("train", "train_oblique", "test_seen", "test_unseen"))
+                 + f" | {'on' if c in kept else 'off'} |" for c in EDGE_CANDIDATES]
+    edge_rows.append("| **mean** | " + " | ".join(f"{np.mean(list(edge_off[k].values())):.2f} / "
+                                                 + " / ".join(f"{cand_mean(r, k):.2f}" for r in out["edge_grid"])
+                                                 for k in ("train", "train_oblique", "test_seen", "test_unseen")) + " | |")
+    md.append(f"**Edge snap** (safag/post.py step 4; the class's mean rotation error, deg, off / largest turn "
+              + " / ".join(f"{t:g}" for t in EDGE_GRID) + " deg, on the chosen steps 1 and 3). Chosen: largest turn "
+              f"{ebest['edge_max_turn_deg']:g} deg (the lowest score of these classes' mean), then on per class where "
+              "its score is lower with it.\n\n"
+              f"| class | {tn} | train_seen_oblique | test_seen | test_unseen | step 4 |\n|---|---|---|---|---|---|\n"
+              + "\n".join(edge_rows))
     # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's and probe_doors')
     from safag.train import _probe_set, hinge_samples
 

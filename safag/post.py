@@ -92,7 +92,8 @@ class PostConfig:
     front_iterations: int = 500      # RANSAC iterations
     front_min_inliers: float = 0.3   # the plane must hold this share of the points
     front_guard_deg: float = 60.0    # and lie further than this from the pose's z
-    edge_classes: tuple = ()         # step 4's classes: a rectangle's edges set the in-plane axes (see edge_snap)
+    edge_classes: tuple = ("hinge_lid", "slider_drawer", "line_fixed_handle", "hinge_handle")  # step 4's classes:
+                                     # where it helps (--post-grid, per class: not the doors)
     edge_max_turn_deg: float = 45.0  # step 4 turns by at most this (45: always onto the nearest edge)
 
     def __post_init__(self):

@@ -223,7 +223,7 @@ def test_refine_poses_applies_each_step_where_it_belongs():
     probe = fit_hinge_probe(*zip(*[(q, R) for q, R in (_door_cloud(s % 2 == 0, s) for s in range(40))]))
     T = np.tile(np.eye(4), (2, 1, 1))
     T[:, :3, :3] = R_true @ np.diag([-1.0, -1.0, 1.0])
-    out = refine_poses(T, [p, p], ["hinge_door", "hinge_lid"], PostConfig(normal_blend=False), probe)
+    out = refine_poses(T, [p, p], ["hinge_door", "hinge_lid"], PostConfig(normal_blend=False, edge_classes=()), probe)
     assert np.allclose(out[0, :3, :3], R_true)    # the door's side is fixed
     assert np.allclose(out[1], T[1])                              # step 2 is for doors only
     assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(), None)[:, :3, :3][:, :, 2],
