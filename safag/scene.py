@@ -21,10 +21,9 @@ that is seen), and the plane's points near the handle are centred on it (a side 
 strip of a drawer seen obliquely lies off to one side). Then:
 - the handle's z is the front's normal (``handle_on_front``), and a bar handle's x is its points' long
   direction in that plane (sign nearest the network's x; the bar is C2 about z);
-- a drawer's x is the front's normal, and its y and z lie along the front's edges, the in-plane
-  principal axes of the host points on that plane (``drawer_on_front``): the network picks which of
-  the two is z and its sign, and where the front is too square to tell its edges apart
-  (``min_aspect``) only x is turned, by the smallest rotation.
+- a drawer's x is the front's normal (the smallest rotation from the network's), and its y and z
+  then turn about x onto the front's edges, the outline of the host points on that plane
+  (``drawer_on_front``, with safag/post.py's edge snap): the network's pose picks the edge.
 Doors keep their own pose: step 1 of safag/post.py already turns a door's z onto its whole plane.
 Pure functions: poses (4, 4) and points (N, 3) in the camera frame, metres.
 """
@@ -36,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from core.errors import ShapeError
-from safag.post import ransac_plane, smallest_rotation
+from safag.post import edge_snap, ransac_plane, smallest_rotation
 
 HANDLE_CLASSES = ("line_fixed_handle", "round_fixed_handle")  # the fixed handles, mounted on doors and drawers
 DOOR_CLASS = "hinge_door"
@@ -90,8 +89,6 @@ class MountRule:
     max_standoff_m: float = 0.05    # ... and at most this (fixed handles stand 1-4 cm off their front)
     max_off_centre_m: float = 0.035  # the plane's points near the handle are centred on it within this (in the plane)
     min_facing_cos: float = 0.1     # the plane faces the camera: cos(normal, direction to the camera) at least this
-    min_aspect: float = 1.2       # a drawer front's edges come from its points' in-plane spread only when its
-                                  # long side is this many times its short side (a square front's axes are arbitrary)
 
 
 class Front(NamedTuple):
@@ -150,24 +147,16 @@ def handle_on_front(T_cp_handle: np.ndarray, handle_points_c: np.ndarray, normal
 
 def drawer_on_front(T_cp_drawer: np.ndarray, drawer_points_c: np.ndarray, normal_c: np.ndarray, offset_m: float,
                     rule: MountRule = MountRule()) -> np.ndarray:
-    """The drawer's pose with x on its front's outward ``normal_c`` and y, z along the front's edges
-    (the in-plane principal axes of ``drawer_points_c`` within ``rule.plane_m`` of the plane; z the
-    one nearer the pose's z, with its sign), or only x turned by the smallest rotation where the front
-    is too square or too sparse for its edges. The translation is kept."""
+    """The drawer's pose with x turned onto its front's outward ``normal_c`` by the smallest rotation,
+    then y and z turned about x onto the front's edges: the edge snap (safag/post.py step 4) on the
+    ``drawer_points_c`` within ``rule.plane_m`` of the plane. The translation is kept."""
     T = np.array(T_cp_drawer, float, copy=True)
     R, n = T[:3, :3], np.asarray(normal_c, float)
+    if R[:, 0] @ n > -1 + 1e-9:
+        R = smallest_rotation(R[:, 0], n) @ R
+    else:
+        R = R @ np.diag([-1.0, 1.0, -1.0])  # x points straight into the cabinet: pi about its y
     p = np.asarray(drawer_points_c, float)
     on = p[np.abs(p @ n - offset_m) < rule.plane_m]
-    if len(on) >= 3:
-        q = on - on.mean(0)
-        q -= np.outer(q @ n, n)
-        w, V = np.linalg.eigh(q.T @ q)
-        if w[2] >= rule.min_aspect ** 2 * max(w[1], 1e-12):
-            z = max((V[:, 2], V[:, 1]), key=lambda v: abs(v @ R[:, 2]))
-            T[:3, :3] = _frame(n, z if z @ R[:, 2] >= 0 else -z)
-            return T
-    if R[:, 0] @ n > -1 + 1e-9:
-        T[:3, :3] = smallest_rotation(R[:, 0], n) @ R
-    else:
-        T[:3, :3] = R @ np.diag([-1.0, 1.0, -1.0])  # x points straight into the cabinet: pi about its y
+    T[:3, :3] = edge_snap(R, on, axis=0) if len(on) >= 3 else R
     return T

@@ -94,18 +94,14 @@ def test_no_front_where_the_handle_is_not_standing_on_one():
         front_at_handle(drawer[:, :2], np.zeros(3))
 
 
-def test_a_square_front_turns_only_x():
+def test_drawer_axes_from_the_front_outline_wide_or_square():
     rng = np.random.default_rng(2)
-    T_sq = T_DRAWER
-    drawer = _drawer_points(rng, T_sq, front=(0.14, 0.14))
-    handle = _handle_points(rng)
-    front = front_at_handle(drawer, handle.mean(0), MountRule())
-    start = T_sq @ make_T(rot_axis_angle([0.0, 1.0, 0.0], np.radians(40)))  # x and z 40 deg off, y right
-    T = drawer_on_front(start, drawer, front.normal_c, front.offset_m)
-    assert np.degrees(np.arccos(T[:3, 0] @ T_sq[:3, 0])) < 1.0 and _err(T, T_sq, "slider_drawer") < 1.0
-    # with the edges required to differ less, the square front's arbitrary in-plane axes are used
-    loose = drawer_on_front(start, drawer, front.normal_c, front.offset_m, MountRule(min_aspect=1.0))
-    assert np.degrees(np.arccos(loose[:3, 0] @ T_sq[:3, 0])) < 1.0
+    start = T_DRAWER @ make_T(rot_axis_angle([0.3, 1.0, 0.4], np.radians(40)))  # every axis some 15-40 deg off
+    for size in ((0.30, 0.10), (0.14, 0.14)):
+        drawer = _drawer_points(rng, front=size)
+        front = front_at_handle(drawer, _handle_points(rng).mean(0))
+        T = drawer_on_front(start, drawer, front.normal_c, front.offset_m)
+        assert _err(start, T_DRAWER, "slider_drawer") > 39 and _err(T, T_DRAWER, "slider_drawer") < 2.0, size
 
 
 def test_eval_rule_sets_handles_and_their_drawer_and_leaves_the_rest():
