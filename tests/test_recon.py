@@ -98,9 +98,20 @@ def test_loop_closure_corrects_the_orbit(synth):
     chain, _ = poses_after_loop_closure(tracks, tracker, ReconConfig(loop_closure=False))
     closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
     assert loops and all(j - i >= cfg.loop_min_gap for i, j in (lp["keyframes"] for lp in loops))
-    assert any(lp["frames"][0] == 0 and lp["frames"][1] >= FRAMES - 5 for lp in loops)  # end meets start
-    e_chain, e_closed = ate(chain, s.gt_T_wc())[0], ate(closed, s.gt_T_wc())[0]
-    assert e_closed < e_chain, (e_closed, e_chain)  # measured 8.9 -> 5.7 mm
+    i, j = next(lp["frames"] for lp in loops if lp["frames"][0] == 0 and lp["frames"][1] >= FRAMES - 5)  # end meets start
+    gt = s.gt_T_wc()
+
+    def drift_m(P):  # the error of the relative pose between the two frames the loop links
+        E = inv_T(inv_T(gt[i]) @ gt[j]) @ inv_T(np.asarray(P[i])) @ np.asarray(P[j])
+        return float(np.linalg.norm(E[:3, 3]))
+
+    # what a loop closure corrects is the drift between the frames it links: measured 17.6 -> 6.4 mm
+    assert drift_m(closed) < 0.6 * drift_m(chain), (drift_m(closed), drift_m(chain))
+    # ... without making the orbit as a whole worse. The ATE measured 8.9 -> 5.7 mm on one machine and
+    # 5.75 -> 5.90 on another, whose odometry had drifted less (Open3D's results differ by CPU); 1 mm
+    # is a sixth of that, far below what a wrong loop does to the orbit
+    e_chain, e_closed = ate(chain, gt)[0], ate(closed, gt)[0]
+    assert e_closed < e_chain + 0.001, (e_closed, e_chain)
 
 
 def test_refinement_reduces_the_scan_error(synth):
