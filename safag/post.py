@@ -33,9 +33,9 @@ only ``n_points`` of them).
    ``front_guard_deg`` from the pose's z (an up-facing plane is the tray's floor or the top), x turns onto the plane's normal, signed towards the camera (the front faces
    it), by the smallest rotation.
 
-4. **Edge snap.** Doors, lids and drawer fronts are rectangles, and a visible outline's straight
-   edges give the in-plane axes to a degree or two, where the network's are often tilted by 5-30 deg
-   (docs/model.md). Seen along the axis the front faces (z; a drawer's x, on its front plane's
+4. **Edge snap.** Lids, drawer fronts and bar handles have straight outlines, which give the in-plane
+   axes to a degree or two, where the network's are tilted (train_seen's hinged lids: 3.95 deg after
+   steps 1-3, 0.36 after this one; results/safag_post.md). Seen along the axis the front faces (z; a drawer's x, on its front plane's
    RANSAC inliers from step 3 only), the smallest rectangle around the points (OpenCV's
    ``minAreaRect``) gives the edge directions, and the pose turns about that axis onto the nearest
    one, by at most ``edge_max_turn_deg``. Past 45 deg off the nearest edge is the other one: the
