@@ -141,24 +141,24 @@ MOUNT_GRID = {"radius_m": (0.05, 0.07, 0.08, 0.10, 0.12), "min_points": (20, 40)
 
 
 def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
-    """The handle mount rule (safag.scene.MountRule) over MOUNT_GRID on ``sessions`` (their eval run
-    without the rule first): the mean of the rotation errors of the classes it sets, each class once."""
+    """The handle mount rule (safag.scene.MountRule) over MOUNT_GRID on ``sessions`` (the model's poses
+    without the scene rules first): the mean of the rotation errors of the classes it sets, each class once."""
     from dataclasses import replace
 
     import eval as evaluation
     from core.session import Session
     from eval.scoring import score_frames
-    from safag.scene import BAR_HANDLE, DRAWER_CLASS, MountRule
+    from safag.scene import DRAWER_CLASS, HANDLE_CLASSES, MountRule
 
-    classes = (DRAWER_CLASS, BAR_HANDLE, "round_fixed_handle")
+    classes = (DRAWER_CLASS, *HANDLE_CLASSES)
+    cfg = evaluation.EvalConfig()
     runs = []
     for d in sessions:
-        print(f"[bench_eval] mount grid: eval without the rule in {d.name}", flush=True)
-        evaluation.run(d, evaluation.EvalConfig(mount_rule=False), out_dir=d / "eval_no_mount_rule")
+        print(f"[bench_eval] mount grid: the model on {d.name}", flush=True)
         s = Session.load(d)
         labels = evaluation.load_labels(s)
-        items, _ = evaluation.segment_all(s, labels, evaluation.EvalConfig())
-        runs.append((labels, items, evaluation.read_predictions(d / "eval_no_mount_rule" / "predictions.json")[1]))
+        items, _ = evaluation.segment_all(s, labels, cfg)
+        runs.append((labels, items, evaluation.predict_items(items, None, cfg)))
 
     def score(rule):
         err: dict = {c: [] for c in classes}
