@@ -12,19 +12,21 @@ done
 if [ -n "$missing" ]; then
   echo "setup: installing system packages:$missing"
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
+  # another apt process (unattended upgrades, a second set-up) may hold the dpkg lock: wait for it
+  APT="$SUDO apt-get -o DPkg::Lock::Timeout=600 -o Acquire::Retries=3"
+  $APT update -qq
+  DEBIAN_FRONTEND=noninteractive $APT install -y -qq --no-install-recommends $missing >/dev/null
 fi
 
 PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp=".venv/.requirements.sha256"
-want="$(sha256sum requirements.txt | cut -d' ' -f1)"
+want="$(cat requirements.txt constraints.txt | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -r requirements.txt
+.venv/bin/python -m pip install -q pip==26.3.1 >/dev/null  # pinned like the rest
+.venv/bin/python -m pip install -q -r requirements.txt -c constraints.txt
 echo "$want" > "$stamp"
 echo "setup: .venv ready"

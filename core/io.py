@@ -1,8 +1,16 @@
-"""Atomic file writes: a reader never sees a half-written file, an interrupted run leaves the old one."""
+"""The one writer path: every output is written to a unique temp name, checked, fsynced, verified and
+only then renamed over the old file, so a reader never sees a half-written file and a failed or
+interrupted write leaves the old one exactly as it was.
+
+``StagedOutputs`` extends this to a stage's whole set of outputs: they are written into a staging
+folder beside them and swapped in together only when the stage succeeds.
+"""
 from __future__ import annotations
 
 import json
+import math
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -32,7 +40,29 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp alone makes files 0600
 
 
+def _fsync_dir(path: Path) -> None:
+    """Make a rename durable (POSIX: the directory entry lives in the directory)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _unlink_quiet(path) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
 def write_bytes_atomic(path, data: bytes) -> None:
+    """Write ``data`` to ``path``: unique temp file, full write, fsync, size check, rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -42,12 +72,12 @@ def write_bytes_atomic(path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
             os.fchmod(f.fileno(), _FILE_MODE)
+        if os.path.getsize(tmp) != len(data):  # a short write that raised nothing (some network file systems)
+            raise OSError(28, f"wrote {os.path.getsize(tmp)} of {len(data)} bytes", str(path))
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        _unlink_quiet(tmp)
         raise
 
 
@@ -69,27 +99,143 @@ def write_png_atomic(path, image: np.ndarray) -> None:
     write_bytes_atomic(path, buf.tobytes())
 
 
-def write_with_temp(path, writer) -> None:
-    """Atomic write for libraries that want a file name: ``writer(tmp_path)`` then rename."""
+def write_with_temp(path, writer, verify=None) -> None:
+    """Atomic write for libraries that want a file name (Open3D, trimesh).
+
+    ``writer(tmp_path)`` writes the file; a ``False`` return (Open3D's way to fail) is an error.
+    ``verify(tmp_path)`` may check the written file (read back a header or a count) and returns a
+    problem string or None. Only a file that passed is fsynced and renamed over ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
     try:
-        writer(str(tmp))
+        ok = writer(tmp)
+        if ok is False:
+            raise OSError(5, "the writer reported a failure (disk full or not writable?)", str(path))
+        if os.path.getsize(tmp) == 0:
+            raise OSError(5, "the writer wrote an empty file (disk full?)", str(path))
+        problem = verify(tmp) if verify is not None else None
+        if problem:
+            raise OSError(5, f"the written file does not read back: {problem} (disk full?)", str(path))
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        _unlink_quiet(tmp)
 
 
 def read_json(path, what: str = "file"):
-    """Read JSON, turning a missing or corrupt file into a ``ToolkitError`` naming it."""
+    """Read JSON, turning a missing or corrupt file into a ``ToolkitError`` naming it. NaN and
+    Infinity (Python's json extension) are refused: no file of the contract holds them."""
     from .errors import ToolkitError
 
     path = Path(path)
     if not path.is_file():
         raise ToolkitError(f"{path}: {what} not found")
+
+    def no_constant(name):
+        raise ValueError(f"{name} is not valid JSON (write a number or null)")
+
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ToolkitError(f"{path}: not valid JSON ({e}); fix or delete the file and re-run") from e
+        return json.loads(path.read_text(), parse_constant=no_constant)
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
+        raise ToolkitError(f"{path}: not valid JSON ({e}); fix or delete the file and re-run") from None
+
+
+def is_finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+STAGING_PREFIX = ".staging-"
+
+
+class StagedOutputs:
+    """A stage's outputs, written aside and swapped in together.
+
+    ``outputs`` are paths relative to ``root`` (files or folders) that the stage owns. Write each
+    one at ``staged(rel)``; ``commit()`` moves every staged output into place, and an output this
+    run did not produce is removed (unless ``keep_missing``), so the folder holds exactly one run's
+    outputs. Leaving the ``with`` block without ``commit()`` (an error, Ctrl-C) deletes the staging
+    folder and leaves the previous outputs as they were; a process killed mid-commit is rolled back
+    by ``recover_staging`` the next time a stage opens the session."""
+
+    def __init__(self, root, name: str, outputs: list[str], keep_missing: bool = False):
+        self.root = Path(root)
+        self.outputs = list(outputs)
+        self.keep_missing = keep_missing
+        self.dir = self.root / f"{STAGING_PREFIX}{name}"
+        self.committed = False
+
+    def __enter__(self) -> "StagedOutputs":
+        recover_staging(self.root)
+        (self.dir / "new").mkdir(parents=True)
+        return self
+
+    def staged(self, rel: str) -> Path:
+        """Where the stage writes output ``rel`` (its parent folder exists)."""
+        p = self.dir / "new" / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def commit(self) -> None:
+        """Old outputs to backup/, new ones into place, then backup/ is dropped."""
+        plan = {rel: self.staged(rel).exists() for rel in self.outputs
+                if self.staged(rel).exists() or not self.keep_missing}
+        write_json_atomic(self.dir / "plan.json", plan)
+        backup = self.dir / "backup"
+        try:
+            for rel, has_new in plan.items():
+                final = self.root / rel
+                if final.exists() or final.is_symlink():
+                    (backup / rel).parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(final, backup / rel)
+                if has_new:
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(self.staged(rel), final)
+        except BaseException:
+            _roll_back(self.root, self.dir)
+            raise
+        write_bytes_atomic(self.dir / "committed", b"")
+        self.committed = True
+
+    def __exit__(self, *exc) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def _roll_back(root: Path, staging: Path) -> None:
+    """Undo a partial commit: put every backed-up output back, remove new outputs that had none."""
+    try:
+        plan = json.loads((staging / "plan.json").read_text())
+    except (OSError, ValueError):
+        return  # no plan written: nothing was moved
+    for rel, has_new in plan.items():
+        final, old, new = root / rel, staging / "backup" / rel, staging / "new" / rel
+        if old.exists() or old.is_symlink():
+            _remove(final)
+            os.replace(old, final)
+        elif has_new and not new.exists():  # moved in, and there was no old one
+            _remove(final)
+
+
+def recover_staging(root) -> list[str]:
+    """After a stage killed outright (SIGKILL, power cut) inside ``root``: an unfinished commit is
+    rolled back, then every staging folder is removed. Call with the session lock held. Returns
+    the names of the stages whose half-done commit was undone."""
+    root = Path(root)
+    undone = []
+    for d in sorted(root.glob(f"{STAGING_PREFIX}*")):
+        if (d / "plan.json").exists() and not (d / "committed").exists():
+            _roll_back(root, d)
+            undone.append(d.name[len(STAGING_PREFIX):])
+        shutil.rmtree(d, ignore_errors=True)
+    return undone

@@ -15,7 +15,7 @@ import numpy as np
 
 from .camera import PinholeCamera
 from .errors import SessionError
-from .io import write_json_atomic, write_png_atomic
+from .io import is_finite_number, write_json_atomic, write_png_atomic
 from .se3 import rigidity_problem
 
 FORMAT = "gapart-session"
@@ -29,8 +29,8 @@ def _check_camera(path, name: str, d) -> PinholeCamera:
     for f in CAMERA_FIELDS:
         if f not in d:
             raise SessionError(path, f"{name}.{f}", "missing")
-        if not isinstance(d[f], (int, float)) or isinstance(d[f], bool):
-            raise SessionError(path, f"{name}.{f}", f"must be a number, got {d[f]!r}")
+        if not is_finite_number(d[f]):
+            raise SessionError(path, f"{name}.{f}", f"must be a finite number, got {d[f]!r}")
     cam = PinholeCamera.from_dict(d)
     problem = cam.problem()
     if problem:
@@ -40,6 +40,8 @@ def _check_camera(path, name: str, d) -> PinholeCamera:
 
 def _check_T(path, field: str, value) -> np.ndarray:
     try:
+        if value is None or isinstance(value, (str, bytes)):
+            raise TypeError
         T = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise SessionError(path, field, "not a 4x4 numeric matrix") from None
@@ -47,6 +49,10 @@ def _check_T(path, field: str, value) -> np.ndarray:
     if problem:
         raise SessionError(path, field, f"not a rigid transform: {problem}")
     return T
+
+
+def _no_constant(name):
+    raise ValueError(f"{name} is not a JSON number")
 
 
 class Session:
@@ -84,8 +90,8 @@ class Session:
         if not path.is_file():
             raise SessionError(path, None, "not found", "this folder is not a session; run `capture` into it")
         try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            data = json.loads(path.read_text(), parse_constant=_no_constant)
+        except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
             raise SessionError(path, None, f"not valid JSON ({e})") from None
         s = cls(root, data)
         s.validate(check_files=check_files)
@@ -99,17 +105,33 @@ class Session:
             raise SessionError(p, "version", f"expected {VERSION}, got {d.get('version')!r}")
         _check_camera(p, "depth_camera", d.get("depth_camera"))
         scale = d["depth_camera"].get("depth_scale_m")
-        if not isinstance(scale, (int, float)) or not (0 < scale < 1):
+        if not is_finite_number(scale) or not (0 < scale < 1):
             raise SessionError(p, "depth_camera.depth_scale_m", f"must be metres per raw unit in (0, 1), got {scale!r}")
         _check_camera(p, "color_camera", d.get("color_camera"))
         _check_T(p, "T_kc", d.get("T_kc"))
         frames = d.get("frames")
         if not isinstance(frames, list):
             raise SessionError(p, "frames", "missing or not a list")
+        seen = {}
         for i, f in enumerate(frames):
+            if not isinstance(f, dict):
+                raise SessionError(p, f"frames[{i}]", f"must be an object {{\"index\", \"color\", \"depth\"}}, got {f!r:.40}")
             for key in ("index", "color", "depth"):
                 if key not in f:
                     raise SessionError(p, f"frames[{i}].{key}", "missing")
+            k = f["index"]
+            if not isinstance(k, int) or isinstance(k, bool) or k < 0:
+                raise SessionError(p, f"frames[{i}].index", f"must be a non-negative integer, got {k!r}")
+            if k in seen:
+                raise SessionError(p, f"frames[{i}].index", f"frame index {k} is also frames[{seen[k]}]'s",
+                                   "every frame needs its own index")
+            seen[k] = i
+            for key in ("color", "depth"):
+                if not isinstance(f[key], str) or not f[key]:
+                    raise SessionError(p, f"frames[{i}].{key}", f"must be a path relative to the session, got {f[key]!r}")
+            stamp = f.get("stamp_s")
+            if stamp is not None and not is_finite_number(stamp):
+                raise SessionError(p, f"frames[{i}].stamp_s", f"must be a number of seconds, got {stamp!r}")
             if check_files:
                 for key in ("color", "depth"):
                     if not (self.root / f[key]).is_file():
@@ -117,11 +139,18 @@ class Session:
                                            "re-capture or remove the frame from session.json")
         gt = d.get("ground_truth")
         if gt is not None:
+            if not isinstance(gt, dict):
+                raise SessionError(p, "ground_truth", f"must be null or an object {{\"T_wc\", \"objects\"}}, got {type(gt).__name__}")
             T_wc = gt.get("T_wc", [])
+            if not isinstance(T_wc, list):
+                raise SessionError(p, "ground_truth.T_wc", "must be a list of 4x4 matrices, one per frame")
             if len(T_wc) != len(frames):
                 raise SessionError(p, "ground_truth.T_wc", f"{len(T_wc)} poses for {len(frames)} frames")
             for i, T in enumerate(T_wc):
                 _check_T(p, f"ground_truth.T_wc[{i}]", T)
+            objects = gt.get("objects", [])
+            if not isinstance(objects, list) or not all(isinstance(o, dict) for o in objects):
+                raise SessionError(p, "ground_truth.objects", "must be a list of objects")
 
     @property
     def depth_camera(self) -> PinholeCamera:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from core.config import PerStage
+
 
 @dataclass(frozen=True)
 class ObjectConfig:
@@ -38,9 +40,9 @@ class ObjectConfig:
     seed: int = 0
     yaw_step_deg: float = 10.0       # discrete yaw search about the table normal
     # multi-stage point-to-plane ICP: (voxel, max correspondence distance, iterations) per stage
-    icp_voxels_m: tuple = (0.01, 0.005, 0.0025)
-    icp_max_dist_m: tuple = (0.03, 0.012, 0.006)
-    icp_iterations: tuple = (30, 30, 40)
+    icp_voxels_m: PerStage = (0.01, 0.005, 0.0025)
+    icp_max_dist_m: PerStage = (0.03, 0.012, 0.006)
+    icp_iterations: PerStage = (30, 30, 40)
     # quality: fitness = fraction of object points within inlier_dist_m of the posed reference
     inlier_dist_m: float = 0.005
     min_fitness: float = 0.80        # below: suspect
@@ -61,9 +63,9 @@ class ObjectConfig:
 class PartConfig:
     """`gt part`: define a part's canonical box in the object frame."""
     reference_points: int = 20000
-    icp_voxels_m: tuple = (0.004, 0.002, 0.001)
-    icp_max_dist_m: tuple = (0.012, 0.005, 0.0025)
-    icp_iterations: tuple = (30, 30, 40)
+    icp_voxels_m: PerStage = (0.004, 0.002, 0.001)
+    icp_max_dist_m: PerStage = (0.012, 0.005, 0.0025)
+    icp_iterations: PerStage = (30, 30, 40)
     pick_min_spread_m: float = 0.002  # part picks: spread off their best-fit line (small buttons)
     inlier_dist_m: float = 0.002
     min_fitness: float = 0.95        # a part mesh of the same object fits ~1.0; a slid/rotated one less

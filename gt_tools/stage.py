@@ -1,7 +1,6 @@
 """The ground-truth stage's three runs: read the session, call the algorithms, write gt/ atomically."""
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 
@@ -10,7 +9,8 @@ import numpy as np
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.gapart import get_class
-from core.io import read_json, write_json_atomic, write_png_atomic
+from core.io import StagedOutputs, read_json, write_json_atomic, write_png_atomic
+from core.lock import session_lock
 from core.se3 import inv_T, transform_points
 from core.session import Session
 
@@ -27,6 +27,11 @@ PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (o
 def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg: ObjectConfig = ObjectConfig(),
                progress=None) -> dict:
     """Register the reference mesh in the reconstruction: writes gt/object.json and returns it."""
+    with session_lock(session_dir):
+        return _run_object(session_dir, reference, picks_path, cfg, progress)
+
+
+def _run_object(session_dir, reference, picks_path, cfg, progress) -> dict:
     t0 = time.perf_counter()
     s = Session.load(session_dir)
     traj = load_trajectory(s)
@@ -105,6 +110,11 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
              mesh_path: Path | None = None, picks_path: Path | None = None, extract: Path | None = None,
              hints=None, cfg: PartConfig = PartConfig()) -> dict:
     """Define one part: writes gt/parts/NAME.json and returns it."""
+    with session_lock(session_dir):
+        return _run_part(session_dir, name, cls_name, gapartnet, link, mesh_path, picks_path, extract, hints, cfg)
+
+
+def _run_part(session_dir, name, cls_name, gapartnet, link, mesh_path, picks_path, extract, hints, cfg) -> dict:
     check_name(name)
     cls = get_class(cls_name)
     ways = sum(x is not None for x in (gapartnet, mesh_path, extract))
@@ -197,11 +207,37 @@ def load_parts(s) -> list[dict]:
     return out
 
 
+LABEL_OUTPUTS = ("gt/labels", "gt/masks", "gt/bop")
+
+
+def tracking_reasons(traj_doc: dict) -> tuple[dict, list]:
+    """From trajectory.json: {frame index: why its pose is doubtful} for re-localised frames, and
+    the session-wide reasons when recon judged the tracking poor (every label is then flagged)."""
+    tracking = (traj_doc.get("summary") or {}).get("tracking") or {}
+    per_frame = {int(i): "recon re-localised this frame: its camera pose may be wrong"
+                 for i in tracking.get("relocalised_frames", [])}
+    poor = [f"recon's tracking was poor: {r}" for r in tracking.get("reasons", [])] \
+        if tracking.get("verdict") == "poor" else []
+    return per_frame, poor
+
+
 def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> dict:
-    """Labels of every part in every frame: gt/labels/NAME.json, gt/masks/NAME/*.png, gt/bop/."""
+    """Labels of every part in every frame: gt/labels/NAME.json, gt/masks/NAME/*.png, gt/bop/.
+
+    Holds the session lock; the three folders are staged and swapped in together, so they always
+    hold one run's labels, of exactly the parts in gt/parts/ (a deleted part's labels go too)."""
+    with session_lock(session_dir):
+        s = Session.load(session_dir)
+        with StagedOutputs(s.root, "labels", list(LABEL_OUTPUTS)) as staged:
+            out = _run_labels(s, cfg, progress, staged)
+            staged.commit()
+        return out
+
+
+def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -> dict:
     t0 = time.perf_counter()
-    s = Session.load(session_dir)
     traj = load_trajectory(s)
+    doubtful, poor = tracking_reasons(read_json(s.recon_dir / "trajectory.json", "trajectory"))
     obj = load_object(s)
     part_list = load_parts(s)
     ref_mesh = load_mesh(resolve(obj["reference_mesh"], s.root), "reference mesh")
@@ -218,9 +254,6 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
     cam, pos = s.depth_camera, frame_positions(s)
     scene_camera, scene_gt, scene_info = {}, {}, {}
     indices = [i for i in sorted(pos) if i in traj][::max(1, int(cfg.frame_stride))]
-    masks_tmp = {}
-    for it in info:  # a run interrupted earlier may have left a half-written mask folder
-        shutil.rmtree(s.gt_dir / "masks" / f".{it['part']['name']}.new", ignore_errors=True)
     for i in (progress(indices) if progress else indices):
         T_wc = traj[i]
         if T_wc is None:
@@ -238,7 +271,7 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
             ad, _ = it["alone"].render(cam, T_wc)
             lab = L.label_frame(depth, rd, rf, it["faces"], ad, cfg.agree_tol_m)
             n_vis = int(lab.visible.sum())
-            reasons = []
+            reasons = list(poor) + ([doubtful[i]] if i in doubtful else [])
             if n_vis >= cfg.min_visible_px and lab.depth_residual_mm > cfg.residual_flag_mm:
                 reasons.append(f"depth residual {lab.depth_residual_mm:.1f} mm > {cfg.residual_flag_mm} mm")
             if lab.rendered_px >= cfg.min_visible_px and lab.agree_fract is not None and lab.agree_fract < 0.5:
@@ -248,9 +281,7 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
                                  "agree_fract": lab.agree_fract, "px_count_all": int(lab.all_mask.sum()),
                                  "tracked": True, "flagged": bool(reasons), "reasons": reasons})
             if cfg.write_masks:
-                write_png_atomic(s.gt_dir / "masks" / f".{p['name']}.new" / f"{i:06d}.png",
-                                 lab.visible.astype(np.uint8) * 255)
-                masks_tmp[p["name"]] = True
+                write_png_atomic(staged.staged(f"gt/masks/{p['name']}/{i:06d}.png"), lab.visible.astype(np.uint8) * 255)
             scene_gt[str(i)].append(L.bop_gt_entry(T_cp, it["obj_id"]))
             scene_info[str(i)].append(L.bop_info_entry(lab))
     summary = {}
@@ -261,17 +292,12 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
                 "flagged_frames": [f["index"] for f in fr if f["flagged"]],
                 "median_depth_residual_mm": float(np.median(res)) if res else None}
         summary[p["name"]] = summ
-        write_json_atomic(s.gt_dir / "labels" / f"{p['name']}.json",
+        write_json_atomic(staged.staged(f"gt/labels/{p['name']}.json"),
                           {"part": p["name"], "class": p["class"], "class_id": it["cls"].id, "obj_id": it["obj_id"],
                            "size_m": p["size_m"], "T_op": p["T_op"], "T_wo": T_wo, "object_suspect": obj.get("suspect", False),
                            "frames": fr, "summary": summ, "config": config_dict(cfg)})
-    for name in masks_tmp:  # swap the whole mask folder in at once: no mix of old and new masks
-        new, final = s.gt_dir / "masks" / f".{name}.new", s.gt_dir / "masks" / name
-        if final.exists():
-            shutil.rmtree(final)
-        new.rename(final)
     if cfg.write_bop:
-        bop = s.gt_dir / "bop"
+        bop = staged.staged("gt/bop")
         write_json_atomic(bop / "scene_camera.json", scene_camera)
         write_json_atomic(bop / "scene_gt.json", scene_gt)
         write_json_atomic(bop / "scene_gt_info.json", scene_info)
@@ -279,4 +305,4 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
                                                                      "class_id": it["cls"].id,
                                                                      "size_mm": (np.asarray(it["part"]["size_m"]) * 1000).tolist()}
                                                  for it in info})
-    return {"parts": summary, "time_s": time.perf_counter() - t0, "frames": len(indices)}
+    return {"parts": summary, "time_s": time.perf_counter() - t0, "frames": len(indices), "tracking_poor": poor}

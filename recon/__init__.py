@@ -12,7 +12,8 @@ import numpy as np
 
 from core.config import config_dict
 from core.errors import ToolkitError
-from core.io import write_json_atomic, write_with_temp
+from core.io import StagedOutputs, write_json_atomic, write_with_temp
+from core.lock import session_lock
 from core.se3 import inv_T
 from core.session import Session
 
@@ -129,48 +130,92 @@ def _frame_records(s: Session, poses, tracks, used, moved) -> list[dict]:
     return frames
 
 
-def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
-    """Reconstruct ``session_dir``: writes recon/trajectory.json and recon/mesh.ply atomically.
+def tracking_quality(s: Session, tracks, poses, cfg: ReconConfig) -> dict:
+    """Which frames tracking lost or re-localised, and whether that is more than ``cfg`` allows.
+    Recorded in trajectory.json (summary.tracking); ``gt labels`` flags the affected frames."""
+    n = len(s)
+    idx = [int(f["index"]) for f in s.frames]
+    relocalised = [idx[i] for i, t in enumerate(tracks) if t.relocalised is not None]
+    dropped = [idx[i] for i, T in enumerate(poses) if T is None]
+    lost = len(set(relocalised) | set(dropped)) / max(n, 1)
+    stamps = [f.get("stamp_s") for f in s.frames]
+    backwards = sum(1 for a, b in zip(stamps, stamps[1:]) if a is not None and b is not None and b < a)
+    reasons = []
+    if lost > cfg.max_lost_fraction:
+        reasons.append(f"{len(relocalised)} frames re-localised and {len(dropped)} dropped of {n} "
+                       f"({100 * lost:.0f}% > max_lost_fraction {100 * cfg.max_lost_fraction:.0f}%)")
+    if backwards:
+        reasons.append(f"frame time stamps go backwards {backwards} times (frames out of capture order?)")
+    return {"verdict": "poor" if reasons else "ok", "reasons": reasons, "lost_fraction": lost,
+            "max_lost_fraction": cfg.max_lost_fraction, "relocalised_frames": relocalised,
+            "dropped_frames": dropped, "stamps_backwards": backwards}
 
-    ``progress(stage, done, total)`` is called after each frame. Returns a summary dict.
-    Raises ToolkitError for a session without frames, unreadable images, or when fewer than half the
-    frames can be tracked (trajectory.json is written first, so the per-frame reasons can be read)."""
+
+RECON_OUTPUTS = ("recon/trajectory.json", "recon/mesh.ply", "recon/last_failure")
+
+
+def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
+    """Reconstruct ``session_dir``: writes recon/trajectory.json and recon/mesh.ply together.
+
+    ``progress(stage, done, total)`` is called after each frame. Returns a summary dict (with
+    ``tracking``, the tracking-quality verdict). Holds the session lock; outputs are staged and
+    swapped in together only on success, so a failed or interrupted run leaves the previous ones
+    exactly as they were. Raises ToolkitError for a session without frames, unreadable images, or
+    when fewer than half the frames can be tracked; that run's per-frame reasons are written to
+    recon/last_failure/trajectory.json (removed by the next successful run)."""
+    cfg = cfg or ReconConfig()
+    with session_lock(session_dir):
+        return _run_locked(session_dir, cfg, progress)
+
+
+def _run_locked(session_dir, cfg: ReconConfig, progress) -> dict:
     import open3d as o3d
 
-    cfg = cfg or ReconConfig()
     s = Session.load(session_dir)
     if len(s) == 0:
         raise ToolkitError(f"{s.json_path}: the session has no frames; capture some first")
     n = len(s)
-    tracks, tracker, timing, depths = track_session(s, cfg, progress)
-    t0 = time.perf_counter()
-    poses, loops = poses_after_loop_closure(tracks, tracker, cfg)
-    timing["loop_closure"] = time.perf_counter() - t0
-    used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
-            for T, t in zip(poses, tracks)]
-    n_tracked = sum(T is not None for T in poses)
-    summary = {"frames": n, "tracked": n_tracked, "fused": int(sum(used)),
-               "keyframes": len(tracker.keyframes), "loop_edges": len(loops),
-               "relocalised": sum(t.relocalised is not None for t in tracks),
-               "degenerate": sum(t.degenerate for t in tracks)}
+    with StagedOutputs(s.root, "recon", list(RECON_OUTPUTS)) as staged:
+        tracks, tracker, timing, depths = track_session(s, cfg, progress)
+        t0 = time.perf_counter()
+        poses, loops = poses_after_loop_closure(tracks, tracker, cfg)
+        timing["loop_closure"] = time.perf_counter() - t0
+        used = [T is not None and t.fitness > cfg.min_fitness and t.inlier_rmse_m < cfg.max_inlier_rmse_m
+                for T, t in zip(poses, tracks)]
+        n_tracked = sum(T is not None for T in poses)
+        summary = {"frames": n, "tracked": n_tracked, "fused": int(sum(used)),
+                   "keyframes": len(tracker.keyframes), "loop_edges": len(loops),
+                   "relocalised": sum(t.relocalised is not None for t in tracks),
+                   "degenerate": sum(t.degenerate for t in tracks),
+                   "tracking": tracking_quality(s, tracks, poses, cfg)}
+        if n_tracked < MIN_TRACKED_FRACTION * n or sum(used) == 0:
+            failed = s.recon_dir / "last_failure" / "trajectory.json"
+            write_json_atomic(failed, {"frames": _frame_records(s, poses, tracks, used, [None] * n),
+                                       "config": config_dict(cfg), "loops": loops, "summary": summary})
+            raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused "
+                               f"(earlier recon outputs kept); see dropped_reason in {failed} and loosen the crop "
+                               f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
+        mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
+        timing.update(t_fuse)
+        poses, moved, t_refine = refine_session(tracks, poses, surface, mesh, cfg)
+        timing["refine"] += t_refine
+        summary["refined"] = sum(m is not None for m in moved)
+        summary["timing_s"] = timing
+        summary["mesh_vertices"] = len(mesh.vertices)
+        summary["mesh_triangles"] = len(mesh.triangles)
+        frames = _frame_records(s, poses, tracks, used, moved)
+        traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
+        n_tri = len(mesh.triangles)
+        write_with_temp(staged.staged("recon/mesh.ply"), lambda p: o3d.io.write_triangle_mesh(p, mesh),
+                        verify=lambda p: _mesh_problem(o3d, p, n_tri))
+        write_json_atomic(staged.staged("recon/trajectory.json"), traj)
+        staged.commit()
     out_dir = s.recon_dir
-    if n_tracked < MIN_TRACKED_FRACTION * n or sum(used) == 0:
-        frames = _frame_records(s, poses, tracks, used, [None] * n)
-        write_json_atomic(out_dir / "trajectory.json",
-                          {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary})
-        raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused; "
-                           f"see dropped_reason in {out_dir / 'trajectory.json'} and loosen the crop "
-                           f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
-    mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
-    timing.update(t_fuse)
-    poses, moved, t_refine = refine_session(tracks, poses, surface, mesh, cfg)
-    timing["refine"] += t_refine
-    summary["refined"] = sum(m is not None for m in moved)
-    summary["timing_s"] = timing
-    summary["mesh_vertices"] = len(mesh.vertices)
-    summary["mesh_triangles"] = len(mesh.triangles)
-    frames = _frame_records(s, poses, tracks, used, moved)
-    traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
-    write_with_temp(out_dir / "mesh.ply", lambda p: o3d.io.write_triangle_mesh(p, mesh))
-    write_json_atomic(out_dir / "trajectory.json", traj)
     return {**summary, "trajectory": str(out_dir / "trajectory.json"), "mesh": str(out_dir / "mesh.ply")}
+
+
+def _mesh_problem(o3d, path: str, n_triangles: int) -> str | None:
+    back = o3d.io.read_triangle_mesh(path)
+    if len(back.triangles) != n_triangles:
+        return f"{len(back.triangles)} of {n_triangles} triangles"
+    return None

@@ -3,27 +3,29 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from core.config import Fraction, Interval, PerStage, PositiveFloat, PositiveInt
+
 
 @dataclass(frozen=True)
 class ReconConfig:
     # ---- preprocessing (paper) -----------------------------------------------------------
     depth_min_m: float = 0.15
     """Depth readings nearer than this are dropped (paper: 0.15 m)."""
-    depth_max_m: float = 1.20
+    depth_max_m: PositiveFloat = 1.20
     """Depth readings farther than this are dropped (paper: 1.20 m)."""
-    crop_x_m: tuple = (-0.6, 0.6)
+    crop_x_m: Interval = (-0.6, 0.6)
     """Pass-through range of x in the camera frame, metres (paper: [-0.6, 0.6])."""
-    crop_y_m: tuple = (-0.6, 0.6)
+    crop_y_m: Interval = (-0.6, 0.6)
     """Pass-through range of y in the camera frame, metres (paper: [-0.6, 0.6])."""
     plane_removal: bool = True
     """Remove the largest plane (the table) before tracking (paper: yes). Fusion keeps it."""
-    plane_distance_m: float = 0.008
+    plane_distance_m: PositiveFloat = 0.008
     """RANSAC inlier distance of the plane (paper: 8 mm)."""
-    plane_iterations: int = 800
+    plane_iterations: PositiveInt = 800
     """RANSAC iterations (paper: 800)."""
-    plane_voxel_m: float = 0.01
+    plane_voxel_m: PositiveFloat = 0.01
     """RANSAC runs on a cloud downsampled to this voxel (the full cloud takes seconds per frame)."""
-    plane_min_fraction: float = 0.15
+    plane_min_fraction: Fraction = 0.15
     """In the first frame, only a plane holding at least this fraction of the points counts as the
     table; later frames look for it near where the tracked motion predicts it (plane_hint_*)."""
     plane_hint_m: float = 0.03
@@ -32,17 +34,17 @@ class ReconConfig:
     """... and accept a plane within this angle of it."""
 
     # ---- tracking ------------------------------------------------------------------------
-    pixel_stride: int = 2
+    pixel_stride: PositiveInt = 2
     """Back-project every n-th row and column for tracking (fusion uses every pixel)."""
-    track_voxel_m: float = 0.004
+    track_voxel_m: PositiveFloat = 0.004
     """Voxel size of the tracking cloud (fine stage); the coarse stage uses twice this."""
-    normal_radius_m: float = 0.015
+    normal_radius_m: PositiveFloat = 0.015
     """Radius of the normal estimation neighbourhood (at most 20 neighbours)."""
-    icp_max_dist_m: tuple = (0.03, 0.015)
+    icp_max_dist_m: PerStage = (0.03, 0.015)
     """Maximum correspondence distance of the two point-to-plane ICP stages (paper: 3 cm, 1.5 cm)."""
-    icp_iterations: tuple = (30, 30)
+    icp_iterations: PerStage = (30, 30)
     """Iterations of the two ICP stages."""
-    tukey_k_m: float = 0.02
+    tukey_k_m: PositiveFloat = 0.02
     """Tukey loss parameter of the robust kernel (paper: k = 0.02); tracking's coarse stage, loop and
     skip edges and the refinement use it."""
     tukey_k_fine_m: float | None = 0.005
@@ -52,18 +54,18 @@ class ReconConfig:
     depth edges, bent normals at box edges) still pulling; 5 mm in the fine stage only: refined ATE
     drawer cabinet 3.03 -> 2.0-2.2 mm, button panel 1.6 -> 1.2, bucket 2.5 -> 2.85 (docs/recon.md).
     5 mm in the coarse stage too broke the button panel's tracking (11.7 mm)."""
-    min_fitness: float = 0.20
+    min_fitness: Fraction = 0.20
     """Frames need ICP fitness above this to be fused (paper: 0.20)."""
-    max_inlier_rmse_m: float = 0.03
+    max_inlier_rmse_m: PositiveFloat = 0.03
     """Frames need an inlier RMSE below this to be fused (paper: 3 cm)."""
-    min_points: int = 500
+    min_points: PositiveInt = 500
     """A frame with fewer tracking points than this after cropping is dropped (too little to track)."""
     degeneracy_ratio: float = 0.001
     """A frame whose point-to-plane Hessian has an eigenvalue below this fraction of the largest is
     degenerate (ICP slides along flat views without the fitness/RMSE gate noticing): the
     constant-velocity prior is added as a soft constraint of weight ratio * largest eigenvalue, so the
     weak directions follow the prior and the well-constrained ones follow ICP."""
-    max_step_m: float = 0.15
+    max_step_m: PositiveFloat = 0.15
     """A solution more than this far from the prediction counts as a tracking failure."""
     max_step_deg: float = 20.0
     """A solution rotated more than this from the prediction counts as a tracking failure."""
@@ -73,17 +75,20 @@ class ReconConfig:
     closure, 15 cm / 30 deg / 0.3 gave 4.3 mm)"""
     keyframe_step_deg: float = 30.0
     """... or turned this much, or its fitness against the keyframe dropped below keyframe_fitness."""
-    keyframe_fitness: float = 0.3
+    keyframe_fitness: Fraction = 0.3
     """See keyframe_step_deg."""
     relocalise_keyframes: int = 6
     """A frame that fails is retried against this many recent keyframes, then by global registration."""
-    relocalise_min_fitness: float = 0.6
+    relocalise_min_fitness: Fraction = 0.6
     """A re-localisation is accepted only with at least this fitness (a wrong one derails the rest)."""
+    max_lost_fraction: Fraction = 0.2
+    """Tracking is reported as poor (a loud warning, recorded, labels flagged) when more than this
+    share of frames was re-localised or dropped."""
 
     # ---- loop closure (beyond the paper) -------------------------------------------------
     loop_closure: bool = True
     """Pose-graph optimisation over keyframes with loop edges (off reproduces the paper's chain)."""
-    loop_max_dist_m: float = 0.40
+    loop_max_dist_m: PositiveFloat = 0.40
     """Keyframe pairs whose cameras are closer than this are loop candidates ..."""
     loop_max_angle_deg: float = 45.0
     """... and whose viewing directions differ less than this ... (40 cm / 45 deg: more candidates on
@@ -91,7 +96,7 @@ class ReconConfig:
     ATE 0.2 mm higher on the 5 benchmark scans)"""
     loop_min_gap: int = 10
     """... and that are at least this many keyframes apart."""
-    loop_min_fitness: float = 0.8
+    loop_min_fitness: Fraction = 0.8
     """A loop edge is kept only when its ICP fitness (at the fine distance) exceeds this ..."""
     loop_min_eig_ratio: float = 0.002
     """... and its Hessian eigenvalue ratio exceeds this (a wrong loop edge bends the whole graph).
@@ -119,7 +124,7 @@ class ReconConfig:
     2.82-2.94 / 2.58-2.62 / 1.63-1.74); the benchmark's loop_closure 3.8 -> 6.6-8.4 ms a frame (loaded). k + 2 and k + 3, the loop edges'
     two-stage ICP, or every pair within the loop limits: no better (docs/recon.md). Without the
     culling they broke the laptop's refinement (11 mm)."""
-    skip_iterations: int = 10
+    skip_iterations: PositiveInt = 10
     """ICP iterations of a skip edge: one point-to-plane stage on the coarse (2 x track_voxel_m) clouds
     at the fine distance icp_max_dist_m[-1], from the tracked relative pose."""
 
@@ -133,15 +138,15 @@ class ReconConfig:
     """The refinement also holds each frame's table points (RANSAC inliers at plane_voxel_m) to the one
     world table plane, the median of the frames' planes: it pins height and tilt of flat views
     (docs/recon.md: button panel 3.4 -> 1.8 mm, laptop 3.6 -> 2.9 mm)."""
-    refine_table_voxel_m: float = 0.02
+    refine_table_voxel_m: PositiveFloat = 0.02
     """Voxel of the table points on both sides of the refinement (a plane needs few points; at
     plane_voxel_m, 1 cm, the refinement took 50 % longer for 0.05-0.1 mm less ATE; at 3 cm the
     plane held too weakly: button panel 2.7 mm)."""
-    refine_max_dist_m: float = 0.01
+    refine_max_dist_m: PositiveFloat = 0.01
     """Correspondence distance of the refinement's single point-to-plane ICP stage (the loop-closed
     poses are within millimetres of the model; 6 mm and 1 cm measured alike, two stages at 1.5 cm
     and 8 mm no better)."""
-    refine_iterations: int = 10
+    refine_iterations: PositiveInt = 10
     """ICP iterations of the refinement (it starts within millimetres: 10 and 20 gave the same ATE on
     the laptop and button-panel scans, 10 in about 70 % of the time)."""
     refine_tukey_k_m: float | None = None
@@ -156,15 +161,19 @@ class ReconConfig:
     others within noise; on the ground-truth benchmark's half-resolution scans laptop_7101 8.72 ->
     3.27 mm, laptop_7202 4.39 -> 2.13 mm (docs/recon.md). Its target is about half the model: no
     slower."""
-    refine_model_voxel_m: float = 0.006
+    refine_model_voxel_m: PositiveFloat = 0.006
     """The model surface is downsampled to this voxel before the refinement (0: not at all): the
     search tree over all of the model is built once per frame, and 6 mm measured as accurate as the
     full 4 mm surface in less than half the time."""
 
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
-    voxel_size_m: float = 0.004
+    voxel_size_m: PositiveFloat = 0.004
     """TSDF voxel size."""
-    trunc_voxels: float = 4.0
+    trunc_voxels: PositiveFloat = 4.0
     """TSDF truncation distance in voxels."""
     weight_threshold: float = 3.0
     """Mesh extraction ignores voxels observed with less than this weight."""
+
+    def __post_init__(self):
+        if self.depth_min_m >= self.depth_max_m:
+            raise ValueError(f"depth_min_m ({self.depth_min_m}) must be below depth_max_m ({self.depth_max_m})")

@@ -3,22 +3,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from core.config import PositiveFloat, PositiveInt
+
 
 @dataclass(frozen=True)
 class SafagConfig:
     """Network and loss settings. Defaults are the paper's (3D-GCN/HS-Pose widths, K=64, N_eq=36,
     beta=10, N=1024 points); the bundled checkpoint's own values are saved inside it."""
-    n_points: int = 1024                     # input points per part (sampled/padded to this)
+    n_points: PositiveInt = 1024                     # input points per part (sampled/padded to this)
     widths: tuple = (128, 128, 256, 256, 512)  # surface layer, HS, [pool], HS, HS, [pool], HS
-    n_neighbors: int = 10                    # M, neighbours per point in every graph layer
-    support_num: int = 7                     # 3D-GCN support directions per kernel
-    pool_rate: int = 4                       # points kept 1 in pool_rate at each pool
+    n_neighbors: PositiveInt = 10                    # M, neighbours per point in every graph layer
+    support_num: PositiveInt = 7                     # 3D-GCN support directions per kernel
+    pool_rate: PositiveInt = 4                       # points kept 1 in pool_rate at each pool
     layer: str = "hypers3"                   # "hypers3" (the paper) or "hs" (plain HS-Pose layer)
     power_iters: int = 8                     # power-iteration steps for the local principal direction
-    head_dim: int = 512                      # point-feature (global) width
-    n_candidates: int = 64                   # K rotation candidates
+    head_dim: PositiveInt = 512                      # point-feature (global) width
+    n_candidates: PositiveInt = 64                   # K rotation candidates
     noise_dim: int = 32                      # noise vector length per candidate
-    n_eq: int = 36                           # N_eq equivalent poses about a predicted axis
+    n_eq: PositiveInt = 36                           # N_eq equivalent poses about a predicted axis
     beta: float = 10.0                       # soft-minimum sharpness
     symmetry_aware: bool = True              # False: the plain-angle ablation for every class
     pca_canonical: bool = True               # rotate the input into its PCA frame first (docs/model.md)
@@ -32,9 +34,9 @@ class SafagConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     """The training recipe. The bundled checkpoint's values are in its model card."""
-    steps: int = 2000
-    batch_size: int = 16
-    lr: float = 1e-3
+    steps: PositiveInt = 2000
+    batch_size: PositiveInt = 16
+    lr: PositiveFloat = 1e-3
     weight_decay: float = 1e-4
     warmup_axis_steps: int = 300             # axis classes: try x, y, z and keep the best this long
     w_trans: float = 1.0
@@ -43,9 +45,9 @@ class TrainConfig:
     w_expect: float = 1.0                    # score-weighted expected candidate loss (trains the scores)
     w_div: float = 0.05                      # candidate diversity
     w_chamfer: float = 0.1                   # mirror-plane Chamfer term
-    ckpt_every: int = 100
-    log_every: int = 10
+    ckpt_every: PositiveInt = 100
+    log_every: PositiveInt = 10
     new_module_lr_scale: float = 1.0         # --init: modules the checkpoint predates learn at this x lr
     class_weights: tuple = ()                # per class index (GAPart id - 1): relative sampling weight; () = uniform
     seed: int = 0
-    threads: int = 1                         # 1: on a shared 2-core machine 2 threads ran 7-10x slower
+    threads: PositiveInt = 1                         # 1: on a shared 2-core machine 2 threads ran 7-10x slower
