@@ -12,9 +12,10 @@ from pathlib import Path
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.gapart import get_class
+from core.lock import session_lock
 from core.session import Session
 
-from .stamps import Stage, json_digest, run_stages
+from .stamps import Stage, json_digest, portable, run_stages
 
 PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
 
@@ -117,11 +118,12 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
         Stage("recon", root / "recon" / ".stamp-recon.json",
               lambda: recon.run(root, cfg["recon"], progress=recon_progress()),
               inputs=[p for p in capture if p != s.json_path], outputs=recon_out,
-              params={"capture": capture_digest, "config": config_dict(cfg["recon"])}),
+              params={"capture": capture_digest, "config": config_dict(cfg["recon"])}, root=root),
         Stage("gt object", gt / ".stamp-object.json",
               lambda: gt_tools.run_object(root, reference, picks, cfg["object"], progress=bar("gt object")),
               inputs=recon_out + [reference] + ([picks] if picks else []), outputs=[gt / "object.json"],
-              params={"reference": str(Path(reference).resolve()), "picks": str(picks), "config": config_dict(cfg["object"])}),
+              params={"reference": portable(reference, root), "picks": picks and portable(picks, root),
+                      "config": config_dict(cfg["object"])}, root=root),
     ]
     for p in parts:
         needs_object = p.annotation is None  # a mesh or an extract is placed through the object's pose
@@ -130,7 +132,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
             lambda p=p: gt_tools.run_part(root, p.name, p.cls, gapartnet=p.annotation, link=p.link, mesh_path=p.mesh,
                                           picks_path=p.picks, extract=p.extract, cfg=cfg["part"]),
             inputs=p.files() + ([gt / "object.json"] if needs_object else []), outputs=[gt / "parts" / f"{p.name}.json"],
-            params={"spec": {k: str(v) for k, v in p.__dict__.items()}, "config": config_dict(cfg["part"])}))
+            params={"spec": {k: v if v is None or k in ("name", "cls", "link") else portable(v, root)
+                             for k, v in p.__dict__.items()}, "config": config_dict(cfg["part"])}, root=root))
 
     def labels_stage():  # built after the parts ran: it reads every part defined in gt/parts/
         part_files = sorted((gt / "parts").glob("*.json"))
@@ -139,7 +142,7 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
                      lambda: gt_tools.run_labels(root, cfg["labels"], progress=bar("gt labels")),
                      inputs=[root / "recon" / "trajectory.json", gt / "object.json", reference] + part_files,
                      outputs=[gt / "labels" / f"{n}.json" for n in names],
-                     params={"capture": capture_digest, "config": config_dict(cfg["labels"])})
+                     params={"capture": capture_digest, "config": config_dict(cfg["labels"])}, root=root)
 
     def eval_stage():
         import safag
@@ -150,7 +153,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
                      lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
                      inputs=label_files + sorted((gt / "parts").glob("*.json")) + [ckpt],
                      outputs=[root / "eval" / "scores.json", root / "eval" / "report.html"],
-                     params={"capture": capture_digest, "checkpoint": str(ckpt), "config": config_dict(cfg["eval"])})
+                     params={"capture": capture_digest, "checkpoint": portable(ckpt, root), "config": config_dict(cfg["eval"])},
+                     root=root)
 
     return stages + [labels_stage, eval_stage]
 
@@ -171,5 +175,6 @@ def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None 
     names = [p.name for p in parts]
     if len(set(names)) != len(names):
         raise ToolkitError(f"--part names must differ, got {names}")
-    stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress)
-    return run_stages(stages[:-1] if skip_eval else stages, force=force, on_start=on_start)
+    with session_lock(session_dir):  # one writer for the whole chain, not stage by stage
+        stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress)
+        return run_stages(stages[:-1] if skip_eval else stages, force=force, on_start=on_start)

@@ -1,8 +1,11 @@
 """Stage stamps: redo a stage only when its inputs or settings changed since it last ran.
 
 A stamp is a small JSON next to the stage's outputs holding the fingerprints of the inputs (size
-and modification time of each file, plus any JSON-able values such as the resolved settings) as
-they were when the stage started. A stage is current when its stamp matches and all its outputs
+and SHA-256 of each file, plus any JSON-able values such as the resolved settings) as they were
+when the stage started. Paths inside the session are recorded relative to it, and contents are
+compared, not modification times, so a moved or copied session is still current. The hash is
+reused while a file's size and mtime are those the stamp saw, so a current stage costs one stat
+per input. A stage is current when its stamp matches and all its outputs
 exist. A stage that runs rewrites its outputs, so every stage that reads them sees changed inputs
 and runs too: the chain redoes itself from the first change on.
 """
@@ -18,13 +21,40 @@ from typing import Callable
 from core.io import read_json, write_json_atomic
 
 
-def file_fingerprint(path: Path):
-    """[size, mtime_ns] of a file, or None where it does not exist."""
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_fingerprint(path: Path, seen=None):
+    """[size, mtime_ns, sha256] of a file, or None where it does not exist. ``seen`` is the same
+    file's fingerprint from a stamp: its hash is reused while size and mtime are unchanged."""
     try:
         st = Path(path).stat()
     except FileNotFoundError:
         return None
-    return [st.st_size, st.st_mtime_ns]
+    if isinstance(seen, list) and len(seen) == 3 and seen[:2] == [st.st_size, st.st_mtime_ns]:
+        return seen
+    return [st.st_size, st.st_mtime_ns, _sha256(path)]
+
+
+def portable(path, root) -> str:
+    """``path`` relative to the session ``root`` where it lies inside it, else absolute."""
+    path, root = Path(path).resolve(), Path(root).resolve()
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def _same_content(a, b) -> bool:
+    """Two fingerprints of one file agree on size and hash (mtime is ignored)."""
+    if a is None or b is None:
+        return a is b
+    return list(a)[:1] + list(a)[2:] == list(b)[:1] + list(b)[2:]
 
 
 def json_digest(value) -> str:
@@ -38,19 +68,32 @@ class Stage:
     fn: Callable[[], object]  # does the work; its return value is kept in the result
     inputs: list = field(default_factory=list)  # files whose change redoes the stage
     outputs: list = field(default_factory=list)  # files the stage writes
-    params: dict = field(default_factory=dict)  # settings and arguments; JSON-able
+    params: dict = field(default_factory=dict)  # settings and arguments; JSON-able, session paths relative
+    root: Path | None = None  # the session: input names are recorded relative to it
 
-    def fingerprint(self) -> dict:
-        return {"inputs": {str(p): file_fingerprint(p) for p in self.inputs}, "params": json_digest(self.params)}
-
-    def is_current(self) -> bool:
-        if not self.stamp.is_file() or not all(Path(p).is_file() for p in self.outputs):
-            return False
+    def _old(self) -> dict | None:
+        if not self.stamp.is_file():
+            return None
         try:
             old = read_json(self.stamp, "stamp")
         except Exception:  # a damaged stamp just means: redo
+            return None
+        return old if isinstance(old, dict) and isinstance(old.get("fingerprint"), dict) else None
+
+    def fingerprint(self, old: dict | None = None) -> dict:
+        seen = ((old or {}).get("fingerprint") or {}).get("inputs") or {}
+        root = self.root or self.stamp.parent
+        names = [portable(p, root) for p in self.inputs]
+        return {"inputs": {n: file_fingerprint(p, seen.get(n)) for n, p in zip(names, self.inputs)},
+                "params": json_digest(self.params)}
+
+    def is_current(self) -> bool:
+        old = self._old()
+        if old is None or not all(Path(p).is_file() for p in self.outputs):
             return False
-        return isinstance(old, dict) and old.get("fingerprint") == self.fingerprint()
+        new, was = self.fingerprint(old), old["fingerprint"]
+        return (new["params"] == was.get("params") and set(new["inputs"]) == set(was.get("inputs") or {})
+                and all(_same_content(v, was["inputs"][k]) for k, v in new["inputs"].items()))
 
 
 def run_stages(stages: list[Stage], force: bool = False, on_start=None) -> list[dict]:
@@ -73,11 +116,11 @@ def run_stages(stages: list[Stage], force: bool = False, on_start=None) -> list[
             continue
         if on_start:
             on_start(st.name)
-        fp = st.fingerprint()  # before running: an input changed meanwhile redoes it next time
+        fp = st.fingerprint(st._old())  # before running: an input changed meanwhile redoes it next time
         t0 = time.perf_counter()
         result = st.fn()
         dt = time.perf_counter() - t0
         write_json_atomic(st.stamp, {"stage": st.name, "fingerprint": fp, "params": st.params,
-                                     "outputs": {str(p): file_fingerprint(p) for p in st.outputs}, "time_s": dt})
+                                     "outputs": {portable(p, st.root or st.stamp.parent): file_fingerprint(p) for p in st.outputs}, "time_s": dt})
         done.append({"name": st.name, "ran": True, "time_s": dt, "result": result})
     return done

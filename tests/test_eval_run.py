@@ -1,5 +1,6 @@
 """`cli.py run`: the stages' wiring and stamps, with the heavy stages replaced by recorders that
 write their outputs (the real chain runs in the demo test); bad input to run/demo."""
+import itertools
 import json
 import os
 
@@ -18,10 +19,11 @@ runner = CliRunner()
 @pytest.fixture()
 def fake_stages(monkeypatch):
     calls = []
+    serial = itertools.count()
 
-    def write(path, obj):
+    def write(path, obj):  # each run writes new content, as a real stage would from changed inputs
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(obj))
+        path.write_text(json.dumps({**obj, "run": next(serial)}))
 
     def fake_recon(root, cfg=None, progress=None):
         calls.append("recon")
@@ -56,10 +58,12 @@ def fake_stages(monkeypatch):
 
 
 def later(path, text=None):
-    """Rewrite (or just touch) a file with a visibly later modification time."""
+    """Rewrite a file (new content: stamps compare contents) with a visibly later modification time."""
     st = path.stat()
     if text is not None:
         path.write_text(text)
+    else:
+        path.write_bytes(path.read_bytes() + b"\0")
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
 
 

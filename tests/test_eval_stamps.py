@@ -37,7 +37,8 @@ def test_stamps_skip_current_and_redo_downstream(tmp_path):
     touch_later(tmp_path / "src.txt", "x2")
     assert ran(run_stages(chain(tmp_path, calls))) == ["a", "b"]  # a's input changed; c does not depend on it
     assert (tmp_path / "b.txt").read_text() == "x2ab"
-    assert ran(run_stages(chain(tmp_path, calls, param=2))) == ["a", "b"]  # a setting changed
+    # a setting changed: a reruns; it wrote the same a.txt, so b stays current (contents are compared)
+    assert ran(run_stages(chain(tmp_path, calls, param=2))) == ["a"]
     (tmp_path / "c.txt").unlink()
     assert ran(run_stages(chain(tmp_path, calls, param=2))) == ["c"]  # an output went missing
     touch_later(tmp_path / "a.txt", "hand-edited")
@@ -65,3 +66,30 @@ def test_a_failing_stage_keeps_earlier_outputs_and_reruns_next_time(tmp_path):
         pass
     assert (tmp_path / "a.txt").read_text() == "xa"  # the earlier output is still there
     assert ran(run_stages(chain(tmp_path, calls))) == ["a", "b"]  # and the stage is not taken as current
+
+
+def test_a_copied_or_moved_folder_stays_current(tmp_path):
+    """Stamps name inputs relative to the session and compare contents, not mtimes or absolute
+    paths: a copy (new mtimes, new path) and a move both find every stage current."""
+    import shutil
+
+    src = tmp_path / "one"
+    src.mkdir()
+    (src / "src.txt").write_text("x")
+    (src / "other.txt").write_text("y")
+    calls = []
+
+    def stages(d):
+        return [Stage(s.name, s.stamp, s.fn, s.inputs, s.outputs, s.params, root=d) if isinstance(s, Stage) else s
+                for s in chain(d, calls)]
+    assert ran(run_stages(stages(src))) == ["a", "b", "c"]
+    copy = tmp_path / "copy"
+    shutil.copytree(src, copy)  # copytree keeps mtimes; make them all new as a plain cp would
+    for f in copy.iterdir():
+        os.utime(f, ns=(f.stat().st_atime_ns, f.stat().st_mtime_ns + 5 * 10**9))
+    assert ran(run_stages(stages(copy))) == []
+    moved = tmp_path / "moved"
+    src.rename(moved)
+    assert ran(run_stages(stages(moved))) == []
+    (moved / "src.txt").write_text("changed")
+    assert ran(run_stages(stages(moved))) == ["a", "b"]
