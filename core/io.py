@@ -11,7 +11,9 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +101,41 @@ def write_png_atomic(path, image: np.ndarray) -> None:
     write_bytes_atomic(path, buf.tobytes())
 
 
+@contextmanager
+def native_output_captured(keep_bytes: int = 400):
+    """Route what C libraries print to fds 1 and 2 (Open3D's RPly prints a line per failed write:
+    thousands on a full disk) into a pipe; yields a list that receives the first ``keep_bytes``."""
+    import threading
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    read_fd, write_fd = os.pipe()
+    saved = [os.dup(1), os.dup(2)]
+    kept = []
+
+    def drain():
+        n = 0
+        while chunk := os.read(read_fd, 65536):
+            if n < keep_bytes:
+                kept.append(chunk[:keep_bytes - n].decode(errors="replace"))
+            n += len(chunk)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    os.dup2(write_fd, 1)
+    os.dup2(write_fd, 2)
+    os.close(write_fd)
+    try:
+        yield kept
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)
+        reader.join(timeout=5)
+        os.close(read_fd)
+
+
 def write_with_temp(path, writer, verify=None) -> None:
     """Atomic write for libraries that want a file name (Open3D, trimesh).
 
@@ -110,14 +147,17 @@ def write_with_temp(path, writer, verify=None) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     try:
-        ok = writer(tmp)
+        with native_output_captured() as printed:
+            ok = writer(tmp)
+            problem = verify(tmp) if verify is not None and ok is not False else None
+        said = "".join(printed).strip().splitlines()
+        said = f"; it said: {said[0][:120]!r}" if said else ""
         if ok is False:
-            raise OSError(5, "the writer reported a failure (disk full or not writable?)", str(path))
+            raise OSError(5, f"the writer reported a failure (disk full or not writable?){said}", str(path))
         if os.path.getsize(tmp) == 0:
-            raise OSError(5, "the writer wrote an empty file (disk full?)", str(path))
-        problem = verify(tmp) if verify is not None else None
+            raise OSError(5, f"the writer wrote an empty file (disk full?){said}", str(path))
         if problem:
-            raise OSError(5, f"the written file does not read back: {problem} (disk full?)", str(path))
+            raise OSError(5, f"the written file does not read back: {problem} (disk full?){said}", str(path))
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.chmod(tmp, _FILE_MODE)
@@ -201,8 +241,11 @@ class StagedOutputs:
         write_bytes_atomic(self.dir / "committed", b"")
         self.committed = True
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+        new = str(self.dir / "new") + os.sep
+        if isinstance(exc, OSError) and isinstance(exc.filename, str) and exc.filename.startswith(new):
+            exc.filename = str(self.root / exc.filename[len(new):])  # name the output, not its staging copy
 
 
 def _remove(path: Path) -> None:
