@@ -149,7 +149,8 @@ def checked_config(cls, values: dict, source: str):
         try:
             checked[k] = _check_value(hints.get(k, object), default, v)
         except _Bad as e:
-            raise ToolkitError(f"{source} [{k}]: {e} (default: {default!r})") from None
+            where = f"{source[:-1]}.{k}]" if source.endswith("]") else f"{source} [{k}]"
+            raise ToolkitError(f"{where}: {e} (default: {default!r})") from None
     stages = {k: (checked[k] if k in checked else getattr(cls, k, None)) for k in fields
               if PER_STAGE in _split(hints.get(k, object))[2]}
     lengths = {k: len(v) for k, v in stages.items() if isinstance(v, tuple)}

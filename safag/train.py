@@ -248,18 +248,19 @@ INIT_MAY_DIFFER = NEWER_SWITCHES + ("beta", "n_eq", "symmetry_aware", "chamfer_t
 def load_recipe(path=None, **train_overrides) -> tuple:
     """(SafagConfig, TrainConfig) from a JSON file ``{"model": {...}, "train": {...}}`` (either part
     optional; unknown keys are an error naming the file), then ``train_overrides`` (None = keep)."""
-    from core.config import load_config
+    from core.config import checked_config
     from core.io import read_json
 
     spec = read_json(path, "training config") if path is not None else {}
     if not isinstance(spec, dict) or set(spec) - {"model", "train"}:
         raise ToolkitError(f"{path}: a training config holds {{\"model\": {{...}}, \"train\": {{...}}}}")
-    try:
-        cfg = load_config(SafagConfig, None, **spec.get("model", {}))
-        tcfg = load_config(TrainConfig, None, **{**spec.get("train", {}),
-                                                  **{k: v for k, v in train_overrides.items() if v is not None}})
-    except ToolkitError as e:
-        raise ToolkitError(f"{path}: {e}") from None
+    for part in ("model", "train"):
+        if not isinstance(spec.get(part, {}), dict):
+            raise ToolkitError(f"{path} [{part}]: must be an object of setting -> value")
+    cfg = checked_config(SafagConfig, spec.get("model", {}), f"{path} [model]")
+    tcfg = checked_config(TrainConfig, {**spec.get("train", {}),
+                                        **{k: v for k, v in train_overrides.items() if v is not None}},
+                          f"{path} [train]")
     if cfg.layer not in ("hypers3", "hs"):
         raise ToolkitError(f"{path}: model.layer must be 'hypers3' or 'hs', got {cfg.layer!r}")
     return cfg, tcfg
