@@ -6,6 +6,7 @@ Each stage owns one section below, marked by a banner comment.
 """
 from __future__ import annotations
 
+import errno
 import functools
 import sys
 from pathlib import Path
@@ -25,8 +26,31 @@ app.add_typer(gt_app, name="gt")
 app.add_typer(model_app, name="model")
 
 
+OS_ERROR_FIXES = {
+    errno.ENOSPC: "the disk is full: free some space (or write elsewhere) and re-run",
+    errno.EDQUOT: "the disk quota is used up: free some space and re-run",
+    errno.EFBIG: "the file is larger than this system allows (ulimit -f?): raise the limit or write elsewhere",
+    errno.EROFS: "the folder is on a read-only file system: copy the session somewhere writable",
+    errno.EACCES: "no permission: make the folder writable (chmod) or copy the session somewhere writable",
+    errno.EPERM: "not permitted: make the folder writable or copy the session somewhere writable",
+    errno.ENOENT: "no such file or folder: check the path",
+    errno.EIO: "check the free space (df) and that the folder is writable, then re-run",
+    errno.EISDIR: "a folder is in the way where a file is expected: move it or choose another path",
+    errno.ENOTDIR: "a file is in the way where a folder is expected: move it or choose another path",
+}
+
+
+def os_error_line(e: OSError) -> str:
+    """One line for an OSError: the path, what happened, and what to do. Nothing was replaced:
+    every output is written aside and renamed in only when complete (core/io.py)."""
+    where = e.filename or "a file"
+    what = e.strerror or str(e)
+    fix = OS_ERROR_FIXES.get(e.errno, "check the path and the disk, then re-run")
+    return f"{where}: {what} ({fix}; earlier outputs were left as they were)"
+
+
 def user_errors(fn):
-    """Turn a ToolkitError into 'error: ...' and exit code 1; Ctrl-C into exit 130."""
+    """Turn a ToolkitError or OSError into one 'error: ...' line and exit code 1; Ctrl-C into 130."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -37,11 +61,38 @@ def user_errors(fn):
         except ToolkitError as e:
             typer.secho(f"error: {e}", fg=typer.colors.RED, err=True)
             raise typer.Exit(1)
+        except OSError as e:
+            typer.secho(f"error: {os_error_line(e)}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(1)
         except KeyboardInterrupt:
-            typer.secho("interrupted", fg=typer.colors.YELLOW, err=True)
+            typer.secho("interrupted: earlier outputs were left as they were", fg=typer.colors.YELLOW, err=True)
+            raise typer.Exit(130)
+        except Exception as e:  # Ctrl-C inside a native import (Open3D) surfaces as ImportError
+            if not _caused_by_interrupt(e):
+                raise
+            typer.secho("interrupted: earlier outputs were left as they were", fg=typer.colors.YELLOW, err=True)
             raise typer.Exit(130)
 
     return wrapper
+
+
+def _caused_by_interrupt(e: BaseException) -> bool:
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+WAIT_HELP = "if another process is writing this session, wait for it instead of stopping"
+
+
+def _wait_for_lock(wait: bool) -> None:
+    from core import lock
+
+    lock.WAIT_DEFAULT = wait
 
 
 def _load_config(stage_config_cls, path: Optional[Path]):
@@ -191,8 +242,10 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
 @app.command("recon")
 @user_errors
 def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings")):
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings"),
+              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply."""
+    _wait_for_lock(wait)
     from tqdm import tqdm
 
     from recon import run
@@ -215,6 +268,24 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
                f"{s['loop_edges']} loop edges, {s['relocalised']} re-localised, {s['degenerate']} degenerate, "
                f"{s.get('refined', 0)} refined against the model")
     typer.echo(f"mesh: {s['mesh_vertices']} vertices -> {s['mesh']}\ntrajectory -> {s['trajectory']}")
+    _warn_tracking(s["tracking"])
+
+
+def _frame_list(indices: list, most: int = 12) -> str:
+    shown = ", ".join(str(i) for i in indices[:most])
+    return shown + (f" ... ({len(indices)} in all)" if len(indices) > most else "")
+
+
+def _warn_tracking(t: dict) -> None:
+    """Name the frames tracking lost; a loud warning when recon judged the tracking poor."""
+    if t["dropped_frames"]:
+        typer.echo(f"dropped frames: {_frame_list(t['dropped_frames'])}")
+    if t["relocalised_frames"]:
+        typer.echo(f"re-localised frames: {_frame_list(t['relocalised_frames'])}")
+    for r in t["reasons"]:
+        typer.secho(f"warning: tracking is poor: {r}; the trajectory is probably wrong there and `gt labels` "
+                    "will flag every frame (check the frame order, or re-capture more slowly)",
+                    fg=typer.colors.YELLOW, err=True)
 
 
 # ==== gt ===================================================================================
@@ -229,8 +300,10 @@ def _gt_bar(desc: str):
 def gt_object(session: Path = typer.Argument(..., help="session folder with recon/"),
               reference: Path = typer.Option(..., "--reference", help="reference mesh of the object (its own frame, z up)"),
               picks: Optional[Path] = typer.Option(None, "--picks", help="picks JSON (>= 3 pairs, docs/gt.md)"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig")):
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig"),
+              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Register the reference mesh in the reconstruction -> gt/object.json (T_wo)."""
+    _wait_for_lock(wait)
     from gt_tools import run_object
     from gt_tools.config import ObjectConfig
 
@@ -255,8 +328,10 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
             picks: Optional[Path] = typer.Option(None, "--picks", help="part picks JSON for --mesh"),
             extract: Optional[Path] = typer.Option(None, "--extract", help="extract JSON (docs/gt.md)"),
             hints: Optional[Path] = typer.Option(None, "--hints", help='hints JSON: {"outward": .., "hinge": ..}'),
-            config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of PartConfig")):
+            config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of PartConfig"),
+            wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Define a part's canonical box in the object frame -> gt/parts/NAME.json."""
+    _wait_for_lock(wait)
     from gt_tools import run_part
     from gt_tools.config import PartConfig
 
@@ -275,8 +350,10 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
 @gt_app.command("labels")
 @user_errors
 def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/object.json and gt/parts/"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig")):
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig"),
+              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Per-frame labels of every part -> gt/labels/, gt/masks/, gt/bop/ (with the depth-residual check)."""
+    _wait_for_lock(wait)
     from gt_tools import run_labels
     from gt_tools.config import LabelConfig
 
@@ -289,6 +366,8 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
             typer.secho(f"warning: {name}: frames {s['flagged_frames'][:10]} disagree with the measured depth; "
                         "check gt/object.json (use --picks) and the part box", fg=typer.colors.YELLOW, err=True)
     typer.echo(f"{out['frames']} frames in {out['time_s']:.1f} s; BOP export in {session / 'gt' / 'bop'}")
+    for r in out.get("tracking_poor", []):
+        typer.secho(f"warning: every label is flagged: {r}", fg=typer.colors.YELLOW, err=True)
 
 
 @gt_app.command("pick")
@@ -463,12 +542,16 @@ def _print_scores(scores: dict) -> None:
     typer.echo(f"{scores['method']}: {s['overall'].get('n', 0)} part-frames scored, "
                f"{s['overall'].get('n_missing', 0)} without a prediction (counted as misses; "
                f"{len(scores['skipped'])} of them had too few segmented points)")
-    typer.echo(f"{'class':<20}{'n':>5}{'Re deg':>9}{'Te cm':>8}  5d2cm 5d5cm 10d5cm 10d10cm")
-    for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"])]:
-        if "rot_err_deg" not in c:
-            continue
-        typer.echo(f"{name:<20}{c.get('n', ''):>5}{c['rot_err_deg']:>9.2f}{c['trans_err_cm']:>8.2f}  "
-                   + " ".join(f"{100 * c[k]:5.1f}" for k in ("acc_5deg2cm", "acc_5deg5cm", "acc_10deg5cm", "acc_10deg10cm")))
+    rows = [(name, c) for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"])]
+            if "rot_err_deg" in c]
+    acc = {"acc_5deg2cm": "5d2cm", "acc_5deg5cm": "5d5cm", "acc_10deg5cm": "10d5cm", "acc_10deg10cm": "10d10cm"}
+    # cells are joined by a space, so a value wider than its column (a 70000.00 cm error) shifts, never merges
+    w_name = max([20] + [len(str(name)) for name, _ in rows])
+    typer.echo(" ".join([f"{'class':<{w_name}}", f"{'n':>5}", f"{'Re deg':>9}", f"{'Te cm':>9}"]
+                        + [f"{h:>7}" for h in acc.values()]))
+    for name, c in rows:
+        typer.echo(" ".join([f"{name:<{w_name}}", f"{c.get('n', ''):>5}", f"{c['rot_err_deg']:>9.2f}",
+                             f"{c['trans_err_cm']:>9.2f}"] + [f"{100 * c[k]:>7.1f}" for k in acc]))
 
 
 @app.command("eval")
@@ -477,9 +560,11 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
              checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
              predictions: Optional[Path] = typer.Option(None, help="Score this predictions JSON (docs/eval.md) instead of the model"),
              out: Optional[Path] = typer.Option(None, help="Output folder (default: SESSION/eval)"),
-             config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings")):
+             config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings"),
+             wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Segment every labelled part, run SAFAG (or read --predictions), score against the labels,
     write scores.json and report.html."""
+    _wait_for_lock(wait)
     import eval as evaluation
 
     cfg = _load_config(evaluation.EvalConfig, config)
@@ -521,8 +606,10 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
             object_config: Optional[Path] = typer.Option(None, help="JSON of gt ObjectConfig settings"),
             part_config: Optional[Path] = typer.Option(None, help="JSON of gt PartConfig settings"),
             labels_config: Optional[Path] = typer.Option(None, help="JSON of gt LabelConfig settings"),
-            eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings")):
+            eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings"),
+            wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current."""
+    _wait_for_lock(wait)
     from eval import pipeline
 
     specs = [pipeline.parse_part(p, session) for p in part]

@@ -72,8 +72,12 @@ def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
         M = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except (OSError, ValueError) as e:
         raise ToolkitError(f"{path}: not a readable {shape[0]}x{shape[1]} matrix ({e})") from None
-    if M.shape != shape or not np.all(np.isfinite(M)):
+    if M.shape != shape:
         raise ToolkitError(f"{path}: expected a {shape[0]}x{shape[1]} matrix of numbers, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        r, c = np.argwhere(~np.isfinite(M))[0]
+        raise ToolkitError(f"{path} [row {r + 1}, column {c + 1}]: the {shape[0]}x{shape[1]} matrix holds a non-finite "
+                           f"value ({M[r, c]}); every entry must be a finite number (fix or re-export the file)")
     return M
 
 

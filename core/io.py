@@ -78,6 +78,11 @@ def write_bytes_atomic(path, data: bytes) -> None:
             raise OSError(28, f"wrote {os.path.getsize(tmp)} of {len(data)} bytes", str(path))
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+    except OSError as e:
+        _unlink_quiet(tmp)
+        if e.filename is None:  # a failed write() names no file: name the one being written
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from None
+        raise
     except BaseException:
         _unlink_quiet(tmp)
         raise

@@ -13,7 +13,8 @@ import numpy as np
 
 from core.config import config_dict
 from core.errors import ToolkitError
-from core.io import read_json, write_json_atomic, write_text_atomic
+from core.io import StagedOutputs, read_json, write_json_atomic, write_text_atomic
+from core.lock import session_lock
 from core.session import Session
 
 from .predictions import check_against_labels, read_predictions, write_predictions
@@ -52,7 +53,11 @@ def load_labels(session: Session) -> dict:
         for j, fr in enumerate(lab["frames"]):
             if "index" not in fr or "T_cp" not in fr:
                 raise ToolkitError(f"{f} [frames[{j}]]: needs \"index\" and \"T_cp\"; re-run `gt labels`")
-        labels[lab.get("part", f.stem)] = lab
+        name = lab.get("part", f.stem)
+        if not (session.gt_dir / "parts" / f"{name}.json").is_file():
+            raise ToolkitError(f"{f}: part {name!r} has no part file in {session.gt_dir / 'parts'} (deleted?), so "
+                               f"these labels are stale; re-run `gt labels {session.root}`")
+        labels[name] = lab
     return labels
 
 
@@ -234,17 +239,40 @@ def render_gallery(session: Session, labels: dict, predictions: dict, rows: list
     return out
 
 
+def _check_out_dir(out: Path, option: str | None) -> None:
+    """Refuse an output folder that is an existing file, or lies under one (nothing could be written)."""
+    where = f"{out} [{option}]" if option else str(out)
+    fix = "give the path of a folder; a missing one is created" if option else "move that file out of the session"
+    if out.exists() and not out.is_dir():
+        raise ToolkitError(f"{where}: is an existing file, not a folder ({fix})")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ToolkitError(f"{where}: {parent} is an existing file, not a folder ({fix})")
+            break
+
+
 def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=None, out_dir=None,
         progress=None) -> dict:
     """Score the bundled model (or ``checkpoint``), or the ``predictions`` file, against the labels.
 
     Writes OUT/scores.json, OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and, for a model,
-    OUT/predictions.json. Every input is checked before anything is written. Returns the scores."""
+    OUT/predictions.json. Every input is checked before anything is written; the outputs are staged
+    and swapped in together, under the session lock. Returns the scores."""
+    with session_lock(session_dir):
+        return _run_locked(session_dir, cfg, checkpoint, predictions, out_dir, progress)
+
+
+EVAL_OUTPUTS = ("predictions.json", "scores.json", "report.html")
+
+
+def _run_locked(session_dir, cfg, checkpoint, predictions, out_dir, progress) -> dict:
     from .report import build_report_html
 
     session = Session.load(session_dir)
     labels = load_labels(session)
     out = Path(out_dir) if out_dir else session.eval_dir
+    _check_out_dir(out, "--out" if out_dir else None)  # before the model runs: its work would be lost at the write
     skipped: list = []
     if predictions is not None:
         method, preds = read_predictions(predictions)
@@ -268,8 +296,10 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
               "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing, "skipped": skipped}
     gallery = render_gallery(session, labels, preds, rows, cfg)
     html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
-    if predictions is None:
-        write_predictions(out / "predictions.json", method, preds)
-    write_json_atomic(out / "scores.json", scores)
-    write_text_atomic(out / "report.html", html)
+    with StagedOutputs(out.parent, f"eval-{out.name}", [f"{out.name}/{n}" for n in EVAL_OUTPUTS]) as staged:
+        if predictions is None:
+            write_predictions(staged.staged(f"{out.name}/predictions.json"), method, preds)
+        write_json_atomic(staged.staged(f"{out.name}/scores.json"), scores)
+        write_text_atomic(staged.staged(f"{out.name}/report.html"), html)
+        staged.commit()
     return scores

@@ -18,6 +18,11 @@ from core.se3 import rigidity_problem
 
 FORMAT = "gapart-predictions"
 VERSION = 1
+# A part's median predicted distance |t| of T_cp beyond this is refused as a unit error. No depth camera
+# measures that far (L515 up to 9 m, D400s about 10 m at most, Azure Kinect about 5.5 m), so a labelled part
+# cannot be 20 m away; predictions written in millimetres put a part 0.2-5 m away at 200-5000 "m" (far past
+# the limit), while real outliers of a model in metres only move single frames, not a part's median.
+MAX_MEDIAN_TRANSLATION_M = 20.0
 
 
 def predictions_doc(method: str, predictions: dict) -> dict:
@@ -64,9 +69,22 @@ def read_predictions(path) -> tuple[str, dict]:
             if f["index"] in per:
                 raise ToolkitError(f"{where}: a second prediction for frame {f['index']}")
             per[f["index"]] = T
+        _check_translation_scale(path, name, per)
         out[name] = per
     method = doc.get("method")
     return (str(method) if method else path.stem), out
+
+
+def _check_translation_scale(path, name: str, per: dict) -> None:
+    """Refuse a part whose median predicted |t| is beyond any depth camera's range (millimetres, not metres)."""
+    if not per:
+        return
+    median_m = float(np.median([np.linalg.norm(T[:3, 3]) for T in per.values()]))
+    if median_m > MAX_MEDIAN_TRANSLATION_M:
+        raise ToolkitError(f"{path} [parts.{name}]: the predicted translations look like millimetres: median |t| "
+                           f"of T_cp is {median_m:.1f} m over {len(per)} frame(s), more than "
+                           f"{MAX_MEDIAN_TRANSLATION_M:g} m, beyond any depth camera's range (T_cp is in metres, "
+                           "docs/eval.md; divide the translations by 1000)")
 
 
 def check_against_labels(path, predictions: dict, labels: dict, session_indices) -> None:

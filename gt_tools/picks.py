@@ -15,14 +15,19 @@ from core.errors import ToolkitError
 from core.io import read_json
 
 
-def _vec3(path, where, v) -> np.ndarray:
-    try:
-        a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        a = None
-    if a is None or a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ToolkitError(f"{path}: {where} must be 3 finite numbers [x, y, z], got {v!r}")
+def _numbers(path, where, v, n: int, names: str) -> np.ndarray:
+    """``v`` as n finite floats; anything else (strings, bools, NaN, inf, nesting) names the field."""
+    ok = isinstance(v, (list, tuple)) and len(v) == n and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    a = np.asarray(v, dtype=np.float64) if ok else None
+    if a is None or not np.all(np.isfinite(a)):
+        problem = "holds a non-finite value (NaN or inf)" if a is not None else f"must be {n} numbers {names}"
+        raise ToolkitError(f"{path} [{where}]: {problem}, got {v!r} (see docs/gt.md, point picks)")
     return a
+
+
+def _vec3(path, where, v) -> np.ndarray:
+    return _numbers(path, where, v, 3, "[x, y, z]")
 
 
 def load_picks(path) -> list[dict]:
@@ -41,10 +46,12 @@ def load_picks(path) -> list[dict]:
         elif "object" in s:
             scene = {"object": _vec3(path, f"pairs[{i}].scene.object", s["object"])}
         elif "frame" in s and "pixel" in s:
-            px = s["pixel"]
-            if not isinstance(s["frame"], int) or not (isinstance(px, list) and len(px) == 2):
-                raise ToolkitError(f'{path}: pairs[{i}].scene needs "frame": int and "pixel": [u, v]')
-            scene = {"frame": int(s["frame"]), "pixel": [float(px[0]), float(px[1])]}
+            k = s["frame"]
+            if not isinstance(k, int) or isinstance(k, bool) or k < 0:
+                raise ToolkitError(f'{path} [pairs[{i}].scene.frame]: must be an integer frame index '
+                                   f'(frames[].index in session.json), got {k!r} (see docs/gt.md, point picks)')
+            u, v = _numbers(path, f"pairs[{i}].scene.pixel", s["pixel"], 2, "[u, v] (pixel column, row)")
+            scene = {"frame": int(k), "pixel": [float(u), float(v)]}
         else:
             raise ToolkitError(f'{path}: pairs[{i}].scene must be {{"world": [x, y, z]}}, '
                                f'{{"frame": i, "pixel": [u, v]}} or {{"object": [x, y, z]}}')
@@ -83,7 +90,14 @@ def resolve_world(pairs: list[dict], path, camera=None, T_wc_by_index=None, read
             if T is None:
                 raise ToolkitError(f"{path}: pairs[{i}] picks frame {k}, which has no tracked pose in "
                                    "recon/trajectory.json; pick in another frame")
-            z = depth_at(read_depth_m(k), *s["pixel"])
+            depth_m = read_depth_m(k)
+            h, w = depth_m.shape
+            ui, vi = (int(round(c)) for c in s["pixel"])
+            if not (0 <= ui < w and 0 <= vi < h):
+                raise ToolkitError(f"{path} [pairs[{i}].scene.pixel]: pixel {s['pixel']} is outside the {w}x{h} "
+                                   f"depth image of frame {k} (u in 0..{w - 1}, v in 0..{h - 1}; pick a pixel on "
+                                   "the object's surface)")
+            z = depth_at(depth_m, *s["pixel"])
             if z <= 0:
                 raise ToolkitError(f"{path}: pairs[{i}]: no depth reading at pixel {s['pixel']} of frame {k}; "
                                    "pick a pixel on the object's surface")

@@ -192,9 +192,12 @@ def _run_locked(session_dir, cfg: ReconConfig, progress) -> dict:
             failed = s.recon_dir / "last_failure" / "trajectory.json"
             write_json_atomic(failed, {"frames": _frame_records(s, poses, tracks, used, [None] * n),
                                        "config": config_dict(cfg), "loops": loops, "summary": summary})
+            order = summary["tracking"]["stamps_backwards"]
+            hint = (f"the frame time stamps go backwards {order} times: put session.json's frames in capture order"
+                    if order else "loosen the crop (depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal "
+                                  "in a --config file")
             raise ToolkitError(f"{session_dir}: only {n_tracked} of {n} frames could be tracked and {sum(used)} fused "
-                               f"(earlier recon outputs kept); see dropped_reason in {failed} and loosen the crop "
-                               f"(depth_min_m/depth_max_m/crop_x_m/crop_y_m) or plane_removal in a --config file")
+                               f"(earlier recon outputs kept); see dropped_reason in {failed}; {hint}")
         mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
         timing.update(t_fuse)
         poses, moved, t_refine = refine_session(tracks, poses, surface, mesh, cfg)

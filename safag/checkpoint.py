@@ -5,8 +5,11 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import io
+import re
 import warnings
+import zipfile
 from pathlib import Path
 
 import torch
@@ -39,6 +42,15 @@ def save_checkpoint(path, model, meta: dict | None = None, train_state: dict | N
     write_bytes_atomic(path, buf.getvalue())
 
 
+def _one_line(e: Exception, limit: int = 240) -> str:
+    """torch.load's reason on one line: its multi-line weights-only essay cut to the unpickler's own reason."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(e))
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    reason = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("WeightsUnpickler error:")), None)
+    reason = reason or (lines[0] if lines else repr(e))
+    return reason if len(reason) <= limit else reason[:limit - 3] + "..."
+
+
 def read_checkpoint(path) -> dict:
     path = Path(path)
     if not path.is_file():
@@ -46,15 +58,42 @@ def read_checkpoint(path) -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise ToolkitError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e}); re-train or restore it") from None
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
-        raise ToolkitError(f"{path}: not a SAFAG checkpoint (format {obj.get('format') if isinstance(obj, dict) else '?'!r})")
+        kind = "" if zipfile.is_zipfile(path) else "not a torch file; "
+        raise ToolkitError(f"{path}: not a readable checkpoint ({kind}torch.load: {type(e).__name__}: {_one_line(e)}); "
+                           "re-train or restore it") from None
+    fix = "train one with `python cli.py model train`, or leave --checkpoint out for the bundled model"
+    if not isinstance(obj, dict):
+        raise ToolkitError(f"{path}: not a SAFAG checkpoint (it holds a {type(obj).__name__}, not the checkpoint "
+                           f"dict; {fix})")
+    if obj.get("format") != FORMAT:
+        raise ToolkitError(f"{path} [format]: not a SAFAG checkpoint (format {obj.get('format')!r}, expected "
+                           f"{FORMAT!r}; {fix})")
+    for key in ("config", "state_dict"):
+        if key not in obj:
+            raise ToolkitError(f"{path} [{key}]: missing (a SAFAG checkpoint holds \"config\" and \"state_dict\"; "
+                               f"{fix})")
+        if not isinstance(obj[key], dict):
+            raise ToolkitError(f"{path} [{key}]: must be a dict, got {type(obj[key]).__name__} ({fix})")
+    bad = sorted(str(k) for k, v in obj["state_dict"].items() if not isinstance(v, torch.Tensor))
+    if bad:
+        raise ToolkitError(f"{path} [state_dict.{bad[0]}]: not a tensor ({len(bad)} such entries; {fix})")
+    saved_config(obj["config"], path)  # unknown or unusable settings: refused here, naming the key
     return obj
 
 
-def saved_config(config: dict) -> SafagConfig:
+def saved_config(config: dict, path=None) -> SafagConfig:
     """A SafagConfig saved as JSON-like dict (a checkpoint's "config", a run's config.json "model");
-    switches it predates (NEWER_SWITCHES) are off."""
+    switches it predates (NEWER_SWITCHES) are off. An unknown key is a ToolkitError naming ``path``
+    (the file it came from) and the key."""
+    where = f"{path} [config" if path is not None else "SafagConfig [config"
+    if not isinstance(config, dict):
+        raise ToolkitError(f"{where}]: must be a dict of SafagConfig settings, got {type(config).__name__}")
+    names = [f.name for f in dataclasses.fields(SafagConfig)]
+    unknown = sorted(str(k) for k in config if k not in names)
+    if unknown:
+        raise ToolkitError(f"{where}.{unknown[0]}]: unknown setting{'s ' + str(unknown) if len(unknown) > 1 else ''} "
+                           f"(this toolkit's SafagConfig has {', '.join(names)}; the checkpoint was written by "
+                           f"another version of the model or edited by hand)")
     return SafagConfig(**{**{k: False for k in NEWER_SWITCHES},
                           **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}})
 
@@ -68,12 +107,19 @@ def load_checkpoint(path=None, device: str = "cpu"):
     """(model in eval mode on ``device``, checkpoint dict)."""
     from .net import SAFAG
 
-    obj = read_checkpoint(path or DEFAULT_CHECKPOINT)
-    model = SAFAG(saved_config(obj["config"]))
+    path = path or DEFAULT_CHECKPOINT
+    obj = read_checkpoint(path)
+    try:
+        model = SAFAG(saved_config(obj["config"], path))
+    except ToolkitError:
+        raise
+    except Exception as e:  # a known key with an unusable value (a string width, a negative count, ...)
+        raise ToolkitError(f"{path} [config]: cannot build the model from its settings "
+                           f"({type(e).__name__}: {str(e)[:200]})") from None
     try:
         model.load_state_dict(float_state_dict(obj))
     except RuntimeError as e:
-        raise ToolkitError(f"{path}: weights do not match its config ({str(e)[:200]})") from None
+        raise ToolkitError(f"{path} [state_dict]: weights do not match its config ({str(e)[:200]})") from None
     post = obj.get("post") or {}  # checkpoints older than the post-steps: default settings, no hinge probe
     try:
         model.post_cfg = load_config(PostConfig, None, **post.get("config", {}))

@@ -22,7 +22,8 @@ from recon import fuse_session, poses_after_loop_closure, refine_session, run, t
 from recon.config import ReconConfig
 from recon.evaluate import ate, chamfer_m
 from recon.fusion import ColorToDepth, color_in_depth
-from recon.odometry import constrain_weak_directions, point_to_plane_hessian
+from recon.odometry import FrameTrack, Keyframe, Tracker, constrain_weak_directions, point_to_plane_hessian
+from recon.preprocess import crop_depth, plane_to_frame, tracking_cloud
 
 runner = CliRunner()
 FRAMES = 40  # one 360-degree orbit in 40 frames: 9 degrees and ~9 cm per frame, a hard, fast scan
@@ -90,28 +91,81 @@ def test_synthetic_mesh(synth):
     assert np.median(d) < 0.004, f"median {np.median(d) * 1000:.1f} mm"
 
 
+def _aim_point(T_wc: np.ndarray) -> np.ndarray:
+    """The point nearest to every camera's optical axis: the synthetic orbit aims each camera at the
+    object centre (up to its hand-held jitter), so this is a point on the orbit's axis."""
+    P = [np.eye(3) - np.outer(T[:3, 2], T[:3, 2]) for T in T_wc]
+    return np.linalg.solve(sum(P), sum(Pi @ T[:3, 3] for Pi, T in zip(P, T_wc)))
+
+
 def test_loop_closure_corrects_the_orbit(synth):
+    """A keyframe chain of the synthetic orbit whose odometry is exact except for a known, injected
+    drift: the real loop closure (pose graph, loop and skip edges by ICP on the real clouds) finds
+    the loop where the end meets the start and takes most of the drift out.
+
+    The drift is injected, not the tracker's own: the tracker's natural drift on this orbit is only
+    13-18 mm and depends on the CPU (Open3D's ICP takes a different floating-point path per CPU), the
+    size of what loop closure leaves behind at quarter resolution, so ratios of the two passed on one
+    machine and failed 3/3 on an AMD EPYC (loop drift 12.9 -> 9.1 mm, 0.71 against 0.6; ATE 5.6 ->
+    7.0 mm against "+ 1 mm"). Here the chain's error is ~50 mm by construction and the loop-closed
+    error is set by the loop edge's ICP on the data, so floating point cannot swing the verdict."""
     root, _ = synth
     s = Session.load(root)
     cfg = ReconConfig()
-    tracks, tracker, _, _ = track_session(s, cfg)
+    gt = s.gt_T_wc()  # synthetic world: z up, the orbit goes round the object
+    T_true = [inv_T(gt[0]) @ T for T in gt]  # recon's world: the first camera
+    kf_frames = list(range(0, FRAMES, 2))  # where the tracker puts keyframes on this orbit (~18 cm apart)
+    n = len(kf_frames)
+
+    # odometry drift that grows along the chain (as an ICP chain's does): at keyframe k a turn of
+    # 4 deg x k / (n - 1) about the orbit's axis and a rise of 10 mm x k / (n - 1), so the chain
+    # reaches the start again 48.5 mm off; each odometry edge is 0.21 deg (2.7 mm at the camera, 0.74 m
+    # from the axis) and 0.5 mm of height off
+    c = _aim_point(gt)
+
+    def drift_w(f):
+        R = Rotation.from_euler("z", 4.0 * f, degrees=True).as_matrix()
+        return make_T(R, c - R @ c + [0.0, 0.0, 0.010 * f])
+
+    T_kf = [inv_T(gt[0]) @ drift_w(k / (n - 1)) @ gt[f] for k, f in enumerate(kf_frames)]
+    clouds, plane_w = [], None  # the tracking clouds, table plane found as tracking finds it
+    for f in kf_frames:
+        depth_m = crop_depth(s.read_depth_raw(f).astype(np.float32) * np.float32(s.depth_scale_m),
+                             s.depth_camera, cfg)
+        hint = None if plane_w is None else plane_to_frame(plane_w, inv_T(T_true[f]))
+        clouds.append(tracking_cloud(depth_m, s.depth_camera, cfg, hint))
+        plane_w = clouds[0].plane  # frame 0's camera frame is the world
+    tracker = Tracker(cfg, keyframes=[
+        Keyframe(f, T_kf[k], clouds[k], None if k == 0 else k - 1, None if k == 0 else inv_T(T_kf[k - 1]) @ T_kf[k])
+        for k, f in enumerate(kf_frames)])
+    tracks = []  # every frame tracked exactly against the latest keyframe before it
+    for f in range(FRAMES):
+        k = f // 2
+        T_kc = inv_T(T_true[kf_frames[k]]) @ T_true[f]
+        tracks.append(FrameTrack(T_kf[k] @ T_kc, 1.0, 0.0, 1.0, keyframe=k, T_kf_c=T_kc))
+
     chain, _ = poses_after_loop_closure(tracks, tracker, ReconConfig(loop_closure=False))
     closed, loops = poses_after_loop_closure(tracks, tracker, cfg)
     assert loops and all(j - i >= cfg.loop_min_gap for i, j in (lp["keyframes"] for lp in loops))
     i, j = next(lp["frames"] for lp in loops if lp["frames"][0] == 0 and lp["frames"][1] >= FRAMES - 5)  # end meets start
-    gt = s.gt_T_wc()
 
     def drift_m(P):  # the error of the relative pose between the two frames the loop links
         E = inv_T(inv_T(gt[i]) @ gt[j]) @ inv_T(np.asarray(P[i])) @ np.asarray(P[j])
         return float(np.linalg.norm(E[:3, 3]))
 
-    # what a loop closure corrects is the drift between the frames it links: measured 17.6 -> 6.4 mm
-    assert drift_m(closed) < 0.6 * drift_m(chain), (drift_m(closed), drift_m(chain))
-    # ... without making the orbit as a whole worse. The ATE measured 8.9 -> 5.7 mm on one machine and
-    # 5.75 -> 5.90 on another, whose odometry had drifted less (Open3D's results differ by CPU); 1 mm
-    # is a sixth of that, far below what a wrong loop does to the orbit
+    # the chain carries exactly the injected drift (arithmetic, no ICP involved)
+    assert 0.045 < drift_m(chain) < 0.052, drift_m(chain)
+    # what a loop closure corrects is the drift between the frames it links: measured 48.5 -> 1.7 mm.
+    # What is left is the loop edge's own ICP error on 256x192 depth (3 mm started at the truth, up to
+    # 8 mm started far off): injections of 24-73 mm in other directions and sizes left 1-11 mm.
+    # 0.3 x (14.6 mm) is above all of that, and far below the 48.5 mm a missing or wrong loop leaves;
+    # floating-point differences between CPUs move these results by a millimetre or so
+    assert drift_m(closed) < 0.3 * drift_m(chain), (drift_m(closed), drift_m(chain))
+    # ... and the orbit as a whole gets better, not only its ends: ATE measured 11.7 -> 3.6 mm (the
+    # injections above, keyframes only: 5.7-17.7 -> 3.1-4.8 mm). 0.5 x fails when the correction is not spread along
+    # the chain; the chain's ATE is all injected drift, so it does not depend on the CPU
     e_chain, e_closed = ate(chain, gt)[0], ate(closed, gt)[0]
-    assert e_closed < e_chain + 0.001, (e_closed, e_chain)
+    assert e_closed < 0.5 * e_chain, (e_closed, e_chain)
 
 
 def test_refinement_reduces_the_scan_error(synth):
@@ -252,8 +306,9 @@ def test_bad_input(synth, tmp_path):
     crop.write_text('{"depth_max_m": 0.2}')  # nothing of the scene is that close
     res = _cli(work, "--config", crop)
     assert res.exit_code == 1 and "could be tracked" in res.output and "depth_max_m" in res.output
-    frames = _traj(work)["frames"]
-    assert all(f["T_wc"] is None and "too few points" in f["dropped_reason"] for f in frames)
+    assert (work / "recon" / "trajectory.json").read_bytes() == before  # the good run's outputs are kept ...
+    failed = json.loads((work / "recon" / "last_failure" / "trajectory.json").read_text())  # ... beside the reasons
+    assert all(f["T_wc"] is None and "too few points" in f["dropped_reason"] for f in failed["frames"])
 
     empty = tmp_path / "empty"
     empty.mkdir()
