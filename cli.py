@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import errno
 import functools
-import sys
 from pathlib import Path
 from typing import List, Optional
 
@@ -217,7 +216,7 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
                   overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                   config: Optional[Path] = typer.Option(None, help="JSON file of SynthConfig settings")):
     """Synthetic L515 scan (ray cast) of an articulated object on a table, with the full truth."""
-    from capture.synth import SCENE_NAMES, SynthConfig, run
+    from synth import SCENE_NAMES, SynthConfig, run
     from core.config import load_config
     from core.errors import ToolkitError
 
@@ -610,7 +609,7 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
             wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current."""
     _wait_for_lock(wait)
-    from eval import pipeline
+    from pipeline import run as pipeline
 
     specs = [pipeline.parse_part(p, session) for p in part]
     files = {"recon": recon_config, "object": object_config, "part": part_config, "labels": labels_config,
@@ -635,7 +634,7 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
              checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
              force: bool = typer.Option(False, help="Redo every stage")):
     """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth)."""
-    from eval.demo import run_demo
+    from pipeline.demo import run_demo
 
     res = run_demo(out, scene=scene, frames=frames, seed=seed, scale=scale, checkpoint=checkpoint, force=force,
                    progress=_tqdm_progress,
@@ -661,5 +660,4 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     app()

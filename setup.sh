@@ -21,12 +21,14 @@ fi
 PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp=".venv/.requirements.sha256"
-want="$(cat requirements.txt constraints.txt | sha256sum | cut -d' ' -f1)"
+want="$(cat requirements.txt constraints.txt pyproject.toml | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q pip==26.3.1 >/dev/null  # pinned like the rest
 .venv/bin/python -m pip install -q -r requirements.txt -c constraints.txt
+# the toolkit itself, editable: `gapart` on PATH in .venv/bin, every package importable, no sys.path edits
+PYTHONWARNINGS=ignore .venv/bin/python -m pip install -q --no-build-isolation --no-deps -e .
 echo "$want" > "$stamp"
 echo "setup: .venv ready"

@@ -27,6 +27,7 @@ from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
 from core.errors import ToolkitError  # noqa: E402
 from core.pose_errors import THRESHOLD_KEYS  # noqa: E402
 from core.se3 import make_T, rot_axis_angle  # noqa: E402
+from core import formats  # noqa: E402
 
 SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
 # (deg, m) applied exactly to every label, each clear of the thresholds (a value on a threshold would
@@ -146,7 +147,7 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
     from dataclasses import replace
 
     import eval as evaluation
-    from core.session import Session
+    from core.formats import Session
     from eval.scoring import score_frames
     from safag.scene import DRAWER_CLASS, HANDLE_CLASSES, MountRule
 
@@ -156,7 +157,7 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
     for d in sessions:
         print(f"[bench_eval] mount grid: the model on {d.name}", flush=True)
         s = Session.load(d)
-        labels = evaluation.load_labels(s)
+        labels = formats.load_labels(s)
         items, _ = evaluation.segment_all(s, labels, cfg)
         runs.append((labels, items, evaluation.predict_items(items, None, cfg)))
 
@@ -189,7 +190,7 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
 
 
 def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, checkpoint=None) -> dict:
-    from eval.demo import run_demo
+    from pipeline.demo import run_demo
     from eval.scoring import score_frames
     from eval.truth import truth_labels
 
@@ -201,12 +202,11 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, ch
         return {"tag": tag, "scene": scene, "seed": seed, "error": str(e), "time_s": time.perf_counter() - t0}
     vt = res["scores_vs_truth"]
     if vt is not None:  # the same misses (skipped frames) as against the labels
-        import eval as evaluation
-        from core.session import Session
+        from core.formats import Session
 
         s = Session.load(work / tag)
-        tl = truth_labels(s, evaluation.load_labels(s))
-        preds = evaluation.read_predictions(work / tag / "eval" / "predictions.json")[1]
+        tl = truth_labels(s, formats.load_labels(s))
+        preds = formats.read_predictions(work / tag / "eval" / "predictions.json")[1]
         vt["missing"] = score_frames(tl, preds)[1]
     no_rules = None
     if res["scores"].get("handle_rule") or res["scores"].get("mount_rule"):  # a rule acted: the same eval without
@@ -245,7 +245,7 @@ def main():
     t_all = time.perf_counter()
 
     if a.prepare:
-        from eval.demo import run_demo
+        from pipeline.demo import run_demo
 
         for seed in seeds:  # every scene once first
             for scene in a.scenes.split(","):
@@ -279,15 +279,15 @@ def main():
     check, all_labels = [], {}
     if ok:
         import eval as evaluation
-        from core.session import Session
+        from core.formats import Session
 
         all_labels = {f"{r['tag']}/{n}": lab for r in ok
-                      for n, lab in evaluation.load_labels(Session.load(a.work / r["tag"])).items()}
+                      for n, lab in formats.load_labels(Session.load(a.work / r["tag"])).items()}
         check = scorer_check(all_labels, np.random.default_rng(0))
 
     demo = None
     if not a.no_demo:
-        from eval.demo import run_demo
+        from pipeline.demo import run_demo
 
         d = a.work / "demo_timing"
         if d.exists():
@@ -363,7 +363,7 @@ def main():
                       f"{1000 * c['trans_err_min_m']:.4f}..{1000 * c['trans_err_max_m']:.4f} | "
                       + " | ".join(f"{100 * c[k]:.0f}% ({100 * c['expected'][k]:.0f}%)" for k in THRESHOLD_KEYS) + " |")
     if demo:
-        from eval.demo import DEFAULT_SCALE
+        from pipeline.demo import DEFAULT_SCALE
 
         md += ["", f"`python cli.py demo` from scratch (drawer_cabinet, 120 frames at {DEFAULT_SCALE:g}x the L515's "
                "resolution, the demo's defaults; under 5 minutes is the target):", ""]

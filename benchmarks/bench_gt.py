@@ -38,7 +38,7 @@ from core.errors import ToolkitError
 from core.io import write_json_atomic
 from core.pose_errors import pose_errors
 from core.se3 import inv_T, make_T, rot_axis_angle, transform_points
-from core.session import Session
+from core.formats import Session
 
 SCENES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
 SEEDS = (7101, 7202, 7303)  # not used by any test
@@ -139,8 +139,8 @@ def prepare_session(scene: str, seed: int, work: Path, frames: int | None, scale
     """capture synth + recon into work/SCENE_SEED unless already there (then no times);
     ``rerun_recon``: keep a captured scan but reconstruct it again (after a recon change)."""
     import recon
-    from capture import synth
-    from capture.synth.render import SynthConfig
+    import synth
+    from synth.render import SynthConfig
 
     root = work / f"{scene}_{seed}"
     times = {}

@@ -122,7 +122,7 @@ def mesh_chamfer(s, mesh, T_true_est: np.ndarray) -> dict:
 
 
 def bench_session(root: Path, skip_open3d: bool, with_mesh: bool) -> dict:
-    from core.session import Session
+    from core.formats import Session
     from recon import fuse_session, poses_after_loop_closure, refine_session, track_session
     from recon.config import ReconConfig
     from recon.evaluate import ate

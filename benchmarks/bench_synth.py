@@ -1,7 +1,7 @@
 """Synthetic camera: render speed at the L515 profile and how the depth compares with the truth.
 
 For each scene, a full-resolution capture (depth 1024x768, colour 1280x720, shadows on) through
-``capture.synth.run``: seconds per frame end to end (ray casts, noise, shading, PNG writes), a
+``synth.run``: seconds per frame end to end (ray casts, noise, shading, PNG writes), a
 split of one frame's time by step, and the measured depth against the true surfaces (distance of
 each back-projected point to the true table + object, by range), the missing-reading fractions.
 Run: .venv/bin/python benchmarks/bench_synth.py [--quick] [--frames N] [--scenes a,b]
@@ -21,9 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import peak_rss_mb, write_result  # noqa: E402
 
-from capture.synth import SCENE_NAMES, SynthConfig, run  # noqa: E402
-from capture.synth import render as R  # noqa: E402
-from capture.synth.scenes import build_scene  # noqa: E402
+from synth import SCENE_NAMES, SynthConfig, run  # noqa: E402
+from synth import render as R  # noqa: E402
+from synth.scenes import build_scene  # noqa: E402
 from core.se3 import inv_T, transform_points  # noqa: E402
 
 RANGE_BINS_M = (0.0, 0.5, 0.7, 0.9, 1.2)

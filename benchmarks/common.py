@@ -7,8 +7,6 @@ no figure in BENCHMARKS.md is typed by hand.
 from __future__ import annotations
 
 import datetime as _dt
-import os
-import platform
 import resource
 import shlex
 import sys
@@ -18,18 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
 sys.path.insert(0, str(REPO))
 
-
-def machine_info() -> str:
-    mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores ({cpu}), {mem_gb:.0f} GB RAM, Python {platform.python_version()}, {platform.system()}"
+from core.provenance import code_commit, commit_line, machine_info  # noqa: E402
 
 
 def peak_rss_mb() -> float:
@@ -47,11 +34,11 @@ def write_result(name: str, title: str, body_md: str, data: dict | None = None) 
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    md = (f"## {title}\n\n- Command: `{command_line()}`\n- Machine: {machine_info()}\n- Date: {stamp}\n\n"
-          f"{body_md.strip()}\n")
+    md = (f"## {title}\n\n- Command: `{command_line()}`\n- Machine: {machine_info()}\n- Date: {stamp}\n"
+          f"- Commit: {commit_line()}\n\n{body_md.strip()}\n")
     path = RESULTS / f"{name}.md"
     write_text_atomic(path, md)
     if data is not None:
         write_json_atomic(RESULTS / f"{name}.json", {"command": command_line(), "machine": machine_info(),
-                                                     "date": stamp, **data})
+                                                     "date": stamp, **code_commit(), **data})
     return path

@@ -6,7 +6,7 @@
 - TUM RGB-D: rgb.txt, depth.txt ("timestamp path") and groundtruth.txt ("timestamp tx ty tz qx qy
   qz qw"), depth 5000 units per metre, registered to colour.
 
-Both write through a staging folder (capture/output.py): a bad file found half-way leaves OUT as
+Both write through a staging folder (core.formats.staged_output): a bad file found half-way leaves OUT as
 it was. Colour PNGs are re-encoded losslessly from what OpenCV reads (BGR order): pixels stay exact.
 """
 from __future__ import annotations
@@ -21,9 +21,9 @@ from core.camera import PinholeCamera
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.se3 import rigidity_problem
-from core.session import Session, SessionWriter
+from core.formats import Session, SessionWriter
 
-from .output import staged_output
+from core.formats import staged_output
 from .rs_frames import Calibration, session_data_for
 
 # TUM's published RGB intrinsics (fx, fy, cx, cy) and distortion (k1, k2, p1, p2, k3); the depth

@@ -234,7 +234,7 @@ def capture_loop(source, writer, fps: float, warmup: int, max_frames: int,
 
 def session_data_for(cal: Calibration) -> dict:
     """session.json contents (no frames yet) for a calibration; distortion kept as extra keys."""
-    from core.session import new_session_data
+    from core.formats import new_session_data
 
     data = new_session_data(cal.depth_camera, cal.depth_scale_m, cal.color_camera, cal.T_kc, cal.device)
     for cam in ("depth", "color"):
@@ -248,7 +248,7 @@ def capture_to_session(src, out, info: dict, fps: float, warmup: int, max_frames
     """Run the frame loop from an open source into session ``out`` and close the source.
     ``info`` (source, resolved settings, ...) is saved as session.json's "capture" block, with
     why the capture stopped and how many frames it kept."""
-    from .output import finish, open_writer
+    from core.formats import finish, open_writer
 
     try:
         data = session_data_for(src.calibration)

@@ -13,11 +13,11 @@ import numpy as np
 
 from core.config import config_dict
 from core.errors import ToolkitError
-from core.io import StagedOutputs, read_json, write_json_atomic, write_text_atomic
+from core.formats import (Session, check_against_labels, load_labels, mask_path, part_size_m, read_mask,
+                          read_predictions, write_predictions)
+from core.io import StagedOutputs, write_json_atomic, write_text_atomic
 from core.lock import session_lock
-from core.session import Session
 
-from .predictions import check_against_labels, read_predictions, write_predictions
 from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
 from .segment import part_points_from_mask, sample_points
 
@@ -36,53 +36,6 @@ class EvalConfig:
     handle_rule: bool = True  # a door's hinge side from the handle seen on it in the same frame (safag/scene.py)
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
-
-
-def load_labels(session: Session) -> dict:
-    """{part name: labels/NAME.json} of every labelled part; none is an error saying what to run."""
-    d = session.gt_dir / "labels"
-    files = sorted(d.glob("*.json")) if d.is_dir() else []
-    if not files:
-        raise ToolkitError(f"{d}: no labels in this session; run `gt labels {session.root}` first "
-                           "(after `gt object` and `gt part`)")
-    labels = {}
-    for f in files:
-        lab = read_json(f, "labels file")
-        if not isinstance(lab, dict) or not isinstance(lab.get("frames"), list) or "class" not in lab:
-            raise ToolkitError(f"{f}: not a labels file (needs \"class\" and \"frames\"); re-run `gt labels`")
-        for j, fr in enumerate(lab["frames"]):
-            if "index" not in fr or "T_cp" not in fr:
-                raise ToolkitError(f"{f} [frames[{j}]]: needs \"index\" and \"T_cp\"; re-run `gt labels`")
-        name = lab.get("part", f.stem)
-        if not (session.gt_dir / "parts" / f"{name}.json").is_file():
-            raise ToolkitError(f"{f}: part {name!r} has no part file in {session.gt_dir / 'parts'} (deleted?), so "
-                               f"these labels are stale; re-run `gt labels {session.root}`")
-        labels[name] = lab
-    return labels
-
-
-def part_size_m(session: Session, name: str, label: dict) -> np.ndarray:
-    if "size_m" in label:
-        return np.asarray(label["size_m"], float)
-    path = session.gt_dir / "parts" / f"{name}.json"
-    return np.asarray(read_json(path, f"part file of {name!r} (run `gt part`)")["size_m"], float)
-
-
-def mask_path(session: Session, name: str, frame: dict) -> Path:
-    if frame.get("mask"):
-        return session.root / frame["mask"]
-    return session.gt_dir / "masks" / name / f"{int(frame['index']):06d}.png"
-
-
-def read_mask(path: Path, shape) -> np.ndarray:
-    import cv2
-
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise ToolkitError(f"{path}: part mask missing or unreadable; re-run `gt labels` to write the masks")
-    if m.shape[:2] != tuple(shape):
-        raise ToolkitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, the depth frames are {shape[1]}x{shape[0]}")
-    return (m if m.ndim == 2 else m[..., 0]) > 0
 
 
 def segment_all(session: Session, labels: dict, cfg: EvalConfig, progress=None):

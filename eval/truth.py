@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.se3 import inv_T
-from core.session import Session
+from core.formats import Session
 
 from .scoring import score_frames, summarize_scores, visible_frames
 

@@ -8,17 +8,16 @@ import numpy as np
 
 from core.config import config_dict
 from core.errors import ToolkitError
+from core.formats import (Session, check_name, frame_positions, load_mesh, load_object, load_parts, load_trajectory,
+                          rel_or_abs, resolve, unfused_indices)
 from core.gapart import get_class
 from core.io import StagedOutputs, read_json, write_json_atomic, write_png_atomic
 from core.lock import session_lock
 from core.se3 import inv_T, transform_points
-from core.session import Session
 
 from . import labels as L
 from . import localize, parts, picks as P, register
 from .config import LabelConfig, ObjectConfig, PartConfig
-from .stage_io import (check_name, frame_positions, load_mesh, load_object, load_trajectory, rel_or_abs, resolve,
-                       unfused_indices)
 
 PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (or write the JSON by hand, "
               "docs/gt.md) and re-run with --picks PICKS.json")
@@ -190,21 +189,6 @@ def _part_faces(part: dict, ref_mesh, root, cfg: LabelConfig) -> np.ndarray:
         pm.apply_transform(np.asarray(part.get("T_o_mesh", np.eye(4)), np.float64))
         return L.faces_near_mesh(ref_mesh, pm, cfg.mesh_dist_m)
     return L.faces_in_box(ref_mesh, np.asarray(part["T_op"], np.float64), part["size_m"], cfg.box_margin_m)
-
-
-def load_parts(s) -> list[dict]:
-    pdir = s.gt_dir / "parts"
-    files = sorted(pdir.glob("*.json")) if pdir.is_dir() else []
-    if not files:
-        raise ToolkitError(f"{pdir}: no parts defined yet; run `python cli.py gt part {s.root} --name NAME --class CLASS ...`")
-    out = []
-    for f in files:
-        d = read_json(f, "part file")
-        for k in ("name", "class", "T_op", "size_m"):
-            if k not in d:
-                raise ToolkitError(f"{f}: missing {k!r}; re-run `gt part`")
-        out.append(d)
-    return out
 
 
 LABEL_OUTPUTS = ("gt/labels", "gt/masks", "gt/bop")

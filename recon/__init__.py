@@ -6,8 +6,6 @@ The world frame is the camera frame of the first tracked frame (normally frame 0
 from __future__ import annotations
 
 import time
-from pathlib import Path
-
 import numpy as np
 
 from core.config import config_dict
@@ -15,7 +13,7 @@ from core.errors import ToolkitError
 from core.io import StagedOutputs, write_json_atomic, write_with_temp
 from core.lock import session_lock
 from core.se3 import inv_T
-from core.session import Session
+from core.formats import Session
 
 from .config import ReconConfig
 

@@ -1,8 +1,8 @@
-"""Training and test samples for SAFAG from the synthetic camera (capture/synth).
+"""Training and test samples for SAFAG from the synthetic camera (synth).
 
-One sample: a procedurally varied host object (capture.synth.scenes.build_scene) on the table, one
+One sample: a procedurally varied host object (synth.scenes.build_scene) on the table, one
 of its parts viewed from a random viewpoint in front of it (occlusion by the host included), L515-like
-depth noise (capture.synth.render.l515_noise), the part's pixels taken by triangle id, back-projected,
+depth noise (synth.render.l515_noise), the part's pixels taken by triangle id, back-projected,
 sampled to N points, and the truth T_cp (CONVENTIONS.md canonical part frame).
 
 Splits (as GAPartNet holds out categories): a part is *unseen* when its shape family is the held-out
@@ -91,7 +91,7 @@ def _random_view(rng, p_center_w, z_part_w, cfg: DataConfig) -> np.ndarray:
 def render_part_views(scene, part_index: int, rng, cfg: DataConfig, n_views: int) -> list:
     """Up to ``n_views`` samples of one part: dicts points_c (n_points, 3) float32, T_cp (4, 4),
     class, family, host, visible (number of part pixels before sampling)."""
-    from capture.synth.render import (OBJECT, SynthConfig, depth_edges, incidence_cos, l515_noise,
+    from synth.render import (OBJECT, SynthConfig, depth_edges, incidence_cos, l515_noise,
                                       make_raycaster, place_object, render_depth, table_meshes)
 
     scfg = SynthConfig()
@@ -134,7 +134,7 @@ def generate(n_per_class: int, split: str, seed: int, cfg: DataConfig = DataConf
 
     Returns arrays: points (S, N, 3) float32 camera frame, T_cp (S, 4, 4), cls (S,) class index
     (GAPart id - 1), visible (S,) part pixels, size_m (S, 3) box extents, and lists family, host."""
-    from capture.synth.scenes import build_scene
+    from synth.scenes import build_scene
 
     if split not in SPLITS:
         raise ToolkitError(f"unknown split {split!r}; choose one of {SPLITS}")

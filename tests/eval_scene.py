@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from core.camera import PinholeCamera
 from core.io import write_json_atomic, write_png_atomic
 from core.se3 import inv_T, make_T
-from core.session import SessionWriter, new_session_data
+from core.formats import SessionWriter, new_session_data
 
 CAM_D = PinholeCamera(160, 120, 150.0, 150.0, 79.5, 59.5)
 CAM_K = PinholeCamera(320, 240, 300.0, 300.0, 159.5, 119.5)

@@ -11,7 +11,7 @@ import trimesh
 from core.camera import PinholeCamera
 from core.io import write_json_atomic
 from core.se3 import inv_T, look_at_T_wc, make_T, rot_axis_angle, transform_points
-from core.session import SessionWriter, new_session_data
+from core.formats import SessionWriter, new_session_data
 
 CAM = PinholeCamera(320, 240, 280.0, 280.0, 159.5, 119.5)
 DEPTH_SCALE_M = 0.00025

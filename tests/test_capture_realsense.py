@@ -12,7 +12,7 @@ from capture import realsense
 from capture.rs_frames import RateKeeper, T_from_extrinsics
 from capture.rs_software import SoftwareCamera
 from core.camera import PinholeCamera
-from core.session import Session
+from core.formats import Session
 
 runner = CliRunner()
 DEPTH = PinholeCamera(64, 48, 50.5, 51.25, 31.5, 23.25)

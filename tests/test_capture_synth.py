@@ -1,4 +1,4 @@
-"""capture/synth: scenes and their canonical part frames, the L515-like noise, a short capture
+"""synth: scenes and their canonical part frames, the L515-like noise, a short capture
 checked against its own truth, determinism, interruption and the CLI."""
 import json
 
@@ -8,14 +8,14 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from capture.synth import BOX_SIGNS, SynthConfig, build_scene, run
-from capture.synth.parts import FAMILIES
-from capture.synth.render import (ID_BODY, ID_PART0, ID_TABLE, l515_noise, noise_sigma_m, place_object,
+from synth import BOX_SIGNS, SynthConfig, build_scene, run
+from synth.parts import FAMILIES
+from synth.render import (ID_BODY, ID_PART0, ID_TABLE, l515_noise, noise_sigma_m, place_object,
                                   scan_trajectory, table_meshes)
-from capture.synth.scenes import SCENE_NAMES
+from synth.scenes import SCENE_NAMES
 from core.gapart import CLASS_NAMES
 from core.se3 import inv_T, is_rigid, transform_points
-from core.session import Session
+from core.formats import Session
 
 SMALL = SynthConfig(resolution_scale=0.25)  # 256x192 depth, 320x180 colour: a few frames in seconds
 SEEDS = range(8)
@@ -116,7 +116,7 @@ def test_mounted_parts_sit_on_their_surface_and_face_out(scenes):
 def test_hinged_parts_hinge_at_minus_y_and_close_onto_the_body(scenes):
     """hinge_door / hinge_lid: rotating back about the canonical x axis through the -y edge brings
     the panel flat onto the body with z pointing out (door: +x_o, laptop lid: +z_o)."""
-    from capture.synth.parts import hinge_motion
+    from synth.parts import hinge_motion
 
     for sc in scenes.values():
         for k, p in enumerate(sc.parts):

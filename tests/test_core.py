@@ -10,7 +10,7 @@ from core.camera import L515_DEPTH, PinholeCamera
 from core.errors import SessionError, ToolkitError
 from core.gapart import CLASSES, get_class
 from core.pose_errors import accuracy_at_thresholds, pose_errors, rotation_error_deg, rotation_error_safag_deg
-from core.session import Session, SessionWriter, new_session_data
+from core.formats import Session, SessionWriter, new_session_data
 
 
 def random_T(rng):

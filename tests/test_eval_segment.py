@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from core.errors import ShapeError
-from core.session import Session
+from core.formats import Session
 from eval.segment import part_points_from_mask, sample_points
 from eval_scene import CAM_D, SIZE_M, make_session
 
@@ -69,7 +69,7 @@ def test_segmentation_against_the_synthetic_truth(tmp_path):
     true pose as the mask, checked against the truth part-id images."""
     import trimesh
 
-    from capture import synth
+    import synth
     from eval.truth import truth_part_poses
 
     s = synth.run(tmp_path / "s", "drawer_cabinet", frames=3, seed=1, cfg=synth.SynthConfig(resolution_scale=0.25))

@@ -5,7 +5,8 @@ import numpy as np
 
 import eval as evaluation
 from core.se3 import inv_T
-from core.session import Session
+from core.formats import Session
+from core import formats
 from eval.truth import label_errors, scores_against_truth, truth_part_poses
 from eval_scene import make_session, perturb
 
@@ -26,7 +27,7 @@ def test_label_and_prediction_errors_against_the_truth(tmp_path):
     truth = make_session(tmp_path, n_frames=4, invisible=(3,))
     s = with_truth(tmp_path, truth)
     np.testing.assert_allclose(truth_part_poses(s)["drawer"][1][2], truth["T_cp"][2], atol=1e-12)
-    labels = evaluation.load_labels(s)
+    labels = formats.load_labels(s)
     le = label_errors(s, labels)
     assert le["overall"]["n"] == 3 and le["overall"]["rot_err_deg"] < 1e-4 and le["overall"]["trans_err_cm"] < 1e-9
     # labels that are 2 deg / 5 mm off: the labelling pipeline's error is exactly that
@@ -35,7 +36,7 @@ def test_label_and_prediction_errors_against_the_truth(tmp_path):
     for f in lab["frames"]:
         f["T_cp"] = perturb(np.asarray(f["T_cp"]), 2.0, 0.005).tolist()
     lab_path.write_text(json.dumps(lab))
-    labels = evaluation.load_labels(s)
+    labels = formats.load_labels(s)
     le = label_errors(s, labels)
     np.testing.assert_allclose([r["rot_err_deg"] for r in le["frames"]], 2.0, atol=1e-6)
     np.testing.assert_allclose([r["trans_err_m"] for r in le["frames"]], 0.005, atol=1e-9)
@@ -49,5 +50,5 @@ def test_label_and_prediction_errors_against_the_truth(tmp_path):
 def test_no_ground_truth_gives_none(tmp_path):
     make_session(tmp_path, n_frames=2)
     s = Session.load(tmp_path)
-    labels = evaluation.load_labels(s)
+    labels = formats.load_labels(s)
     assert label_errors(s, labels) is None and scores_against_truth(s, labels, {}) is None

@@ -29,7 +29,7 @@ FRAMES = 30
 @pytest.fixture(scope="module")
 def valid(tmp_path_factory) -> Path:
     """A session through every stage: 30 synthetic frames at a quarter of the L515's size."""
-    from eval.demo import run_demo
+    from pipeline.demo import run_demo
 
     root = tmp_path_factory.mktemp("valid") / "s"
     run_demo(root, frames=FRAMES, scale=0.25)

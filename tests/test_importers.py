@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 import cli
 from capture.importers import associate, pose_at
-from core.session import Session
+from core.formats import Session
 
 runner = CliRunner()
 

@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 import cli
 from capture.importers import import_tsdf_fusion
-from capture.synth import SynthConfig
-from capture.synth import run as synth_run
+from synth import SynthConfig
+from synth import run as synth_run
 from core.camera import PinholeCamera
 from core.se3 import inv_T, is_rigid, make_T, rotation_angle_rad, transform_points
-from core.session import Session
+from core.formats import Session
 from recon import fuse_session, poses_after_loop_closure, refine_session, run, track_session
 from recon.config import ReconConfig
 from recon.evaluate import ate, chamfer_m

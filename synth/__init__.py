@@ -14,7 +14,7 @@ import numpy as np
 from core.errors import ToolkitError
 from core.io import write_bytes_atomic, write_json_atomic, write_png_atomic
 from core.se3 import inv_T, transform_points
-from core.session import Session, new_session_data
+from core.formats import Session, new_session_data
 
 from .render import SynthConfig, make_world, place_object, render_view, scan_trajectory
 from .scenes import SCENE_NAMES, SynthScene, build_scene
@@ -93,7 +93,7 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
     ``frames`` overrides ``cfg.frames``. Frames are written as they are rendered; after each one
     session.json is valid and its ground_truth.T_wc lists exactly the frames on disk, so an
     interrupted run leaves a usable session. ``progress(i, n)`` is called after each frame."""
-    from capture.output import open_writer
+    from core.formats import open_writer
 
     cfg = cfg or SynthConfig()
     n = int(cfg.frames if frames is None else frames)

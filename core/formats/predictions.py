@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from core.errors import ToolkitError
-from core.io import read_json, write_json_atomic
-from core.se3 import rigidity_problem
+from ..errors import ToolkitError
+from ..io import read_json, write_json_atomic
+from ..se3 import rigidity_problem
 
 FORMAT = "gapart-predictions"
 VERSION = 1

@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import re
+import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from .camera import PinholeCamera
-from .errors import SessionError
-from .io import is_finite_number, write_json_atomic, write_png_atomic
-from .se3 import rigidity_problem
+from ..camera import PinholeCamera
+from ..errors import SessionError, ToolkitError
+from ..io import is_finite_number, write_json_atomic, write_png_atomic
+from ..se3 import rigidity_problem
 
 FORMAT = "gapart-session"
 VERSION = 1
@@ -274,3 +278,55 @@ class SessionWriter:
     def set_ground_truth(self, gt: dict) -> None:
         self.session.data["ground_truth"] = gt
         self.session.save()
+
+
+# ---- a capture's output session ---------------------------------------------------------
+_FRAME_PNG = re.compile(r"^\d{6}\.png$")
+
+
+def open_writer(out, data: dict, overwrite: bool) -> SessionWriter:
+    """A SessionWriter on ``out``. With ``overwrite`` the previous run's frame images are removed
+    first (only color/NNNNNN.png and depth/NNNNNN.png), so a shorter re-run leaves no stale frames.
+    Call it only once the source is open: a source that fails to open must leave the old session."""
+    out = Path(out)
+    writer_probe = out / "session.json"
+    if overwrite and writer_probe.exists():
+        for sub in ("color", "depth"):
+            folder = out / sub
+            if folder.is_dir():
+                for p in folder.iterdir():
+                    if _FRAME_PNG.match(p.name):
+                        p.unlink()
+    return SessionWriter(out, data, overwrite=overwrite)
+
+
+def finish(writer: SessionWriter, capture_info: dict) -> None:
+    """Record how the capture went (source, resolved settings, why it stopped) in session.json."""
+    writer.session.data["capture"] = capture_info
+    writer.session.save()
+
+
+@contextmanager
+def staged_output(out, overwrite: bool):
+    """Write a whole session into a hidden sibling folder and move it to ``out`` only once it is
+    complete: an import that fails half-way (a corrupt PNG) leaves ``out`` as it was.
+    Yields the staging folder. ``overwrite`` replaces an existing session in ``out`` (entirely)."""
+    out = Path(out)
+    if out.exists():
+        if (out / "session.json").exists():
+            if not overwrite:
+                raise SessionError(out / "session.json", None, "a session already exists here",
+                                   "choose a new output folder or pass --overwrite")
+        elif not out.is_dir() or any(out.iterdir()):
+            raise ToolkitError(f"{out}: exists and is not a session folder; choose a new output folder")
+    tmp = out.parent / f".{out.name}.importing"
+    if tmp.exists():
+        shutil.rmtree(tmp)  # left by an earlier import that was killed
+    try:
+        yield tmp
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)

@@ -1,8 +1,8 @@
-"""eval.stamps: a stage reruns when (and only when) its inputs or settings changed, and so does
+"""pipeline.stamps: a stage reruns when (and only when) its inputs or settings changed, and so does
 everything downstream of it."""
 import os
 
-from eval.stamps import Stage, run_stages
+from pipeline.stamps import Stage, run_stages
 
 
 def chain(tmp_path, calls, param=1):

@@ -1,4 +1,6 @@
-"""Reading what the ground-truth stage needs from a session: trajectory, meshes, earlier gt files."""
+"""The reconstruction's and the ground truth's files (CONVENTIONS.md, docs/recon.md, docs/gt.md):
+recon/trajectory.json, meshes, gt/object.json, gt/parts/NAME.json, gt/labels/NAME.json and
+gt/masks/NAME/NNNNNN.png. Every reader checks what it returns and names the file and field."""
 from __future__ import annotations
 
 import re
@@ -6,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from core.errors import SessionError, ToolkitError
-from core.io import read_json
-from core.se3 import rigidity_problem
+from ..errors import SessionError, ToolkitError
+from ..io import read_json
+from ..se3 import rigidity_problem
+from .session import Session
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -98,3 +101,65 @@ def load_object(session) -> dict:
     if problem:
         raise SessionError(path, "T_wo", f"not a rigid transform: {problem}", "re-run `gt object`")
     return d
+
+
+def load_parts(s) -> list[dict]:
+    pdir = s.gt_dir / "parts"
+    files = sorted(pdir.glob("*.json")) if pdir.is_dir() else []
+    if not files:
+        raise ToolkitError(f"{pdir}: no parts defined yet; run `python cli.py gt part {s.root} --name NAME --class CLASS ...`")
+    out = []
+    for f in files:
+        d = read_json(f, "part file")
+        for k in ("name", "class", "T_op", "size_m"):
+            if k not in d:
+                raise ToolkitError(f"{f}: missing {k!r}; re-run `gt part`")
+        out.append(d)
+    return out
+
+
+def load_labels(session: Session) -> dict:
+    """{part name: labels/NAME.json} of every labelled part; none is an error saying what to run."""
+    d = session.gt_dir / "labels"
+    files = sorted(d.glob("*.json")) if d.is_dir() else []
+    if not files:
+        raise ToolkitError(f"{d}: no labels in this session; run `gt labels {session.root}` first "
+                           "(after `gt object` and `gt part`)")
+    labels = {}
+    for f in files:
+        lab = read_json(f, "labels file")
+        if not isinstance(lab, dict) or not isinstance(lab.get("frames"), list) or "class" not in lab:
+            raise ToolkitError(f"{f}: not a labels file (needs \"class\" and \"frames\"); re-run `gt labels`")
+        for j, fr in enumerate(lab["frames"]):
+            if "index" not in fr or "T_cp" not in fr:
+                raise ToolkitError(f"{f} [frames[{j}]]: needs \"index\" and \"T_cp\"; re-run `gt labels`")
+        name = lab.get("part", f.stem)
+        if not (session.gt_dir / "parts" / f"{name}.json").is_file():
+            raise ToolkitError(f"{f}: part {name!r} has no part file in {session.gt_dir / 'parts'} (deleted?), so "
+                               f"these labels are stale; re-run `gt labels {session.root}`")
+        labels[name] = lab
+    return labels
+
+
+def part_size_m(session: Session, name: str, label: dict) -> np.ndarray:
+    if "size_m" in label:
+        return np.asarray(label["size_m"], float)
+    path = session.gt_dir / "parts" / f"{name}.json"
+    return np.asarray(read_json(path, f"part file of {name!r} (run `gt part`)")["size_m"], float)
+
+
+def mask_path(session: Session, name: str, frame: dict) -> Path:
+    if frame.get("mask"):
+        return session.root / frame["mask"]
+    return session.gt_dir / "masks" / name / f"{int(frame['index']):06d}.png"
+
+
+def read_mask(path: Path, shape) -> np.ndarray:
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise ToolkitError(f"{path}: part mask missing or unreadable; re-run `gt labels` to write the masks")
+    if m.shape[:2] != tuple(shape):
+        raise ToolkitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, the depth frames are {shape[1]}x{shape[0]}")
+    return (m if m.ndim == 2 else m[..., 0]) > 0

@@ -10,9 +10,10 @@ from pathlib import Path
 
 from core.errors import ToolkitError
 from core.io import read_json, write_text_atomic
-from core.session import Session
+from core.formats import Session
+from core import formats
 
-from . import pipeline
+from . import run as pipeline
 from .stamps import Stage, run_stages
 
 DEFAULT_SCENE = "drawer_cabinet"
@@ -36,7 +37,7 @@ def parts_from_annotation(session_dir: Path) -> list[pipeline.PartSpec]:
 
 
 def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 1.0) -> Stage:
-    from capture import synth
+    import synth
 
     marker = out / ".demo-session"  # written before capturing: an interrupted demo capture is redone
     if (out / "session.json").exists() and not marker.exists() and not (out / ".stamp-capture.json").exists():
@@ -57,9 +58,7 @@ def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES
              checkpoint=None, force: bool = False, progress=None, on_start=None, skip_eval: bool = False) -> dict:
     """Capture (if not current), then `run` with the scene's parts. Returns {"stages": per-stage
     results, "total_s", "label_errors": labels vs truth, "scores", "report"}."""
-    from .truth import label_errors, scores_against_truth
-
-    import eval as evaluation
+    from eval.truth import label_errors, scores_against_truth
 
     out = Path(out)
     t0 = time.perf_counter()
@@ -71,9 +70,9 @@ def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES
     if skip_eval:
         return {"stages": stages, "total_s": total}
     session = Session.load(out)
-    labels = evaluation.load_labels(session)
+    labels = formats.load_labels(session)
     scores = read_json(out / "eval" / "scores.json", "scores")
-    preds = evaluation.read_predictions(out / "eval" / "predictions.json")[1]
+    preds = formats.read_predictions(out / "eval" / "predictions.json")[1]
     return {"stages": stages, "total_s": total, "parts": [p.name for p in parts],
             "label_errors": label_errors(session, labels), "scores": scores,
             "scores_vs_truth": scores_against_truth(session, labels, preds), "report": out / "eval" / "report.html"}

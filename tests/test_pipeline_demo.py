@@ -6,6 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli import app
+from core import formats
 
 runner = CliRunner()
 
@@ -23,11 +24,11 @@ def test_demo_end_to_end_then_everything_current(tmp_path):
     assert labels == sorted(e["link_name"] for e in ann if e["is_gapart"])  # every part of the scene labelled
     scores = json.loads((out / "eval" / "scores.json").read_text())
     assert scores["summary"]["overall"]["n"] > 100
-    from core.session import Session
+    from core.formats import Session
     import eval as evaluation
     from eval.truth import label_errors
 
-    le = label_errors(Session.load(out), evaluation.load_labels(Session.load(out)))
+    le = label_errors(Session.load(out), formats.load_labels(Session.load(out)))
     # the labelling pipeline on a clean synthetic scan: gt_tools measured ~0.3 deg / ~2 mm
     assert le["overall"]["rot_err_median_deg"] < 1.0 and le["overall"]["trans_err_median_cm"] < 0.5
     t0 = time.perf_counter()

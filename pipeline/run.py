@@ -1,6 +1,6 @@
 """`run`: recon, gt object, gt part(s), gt labels and eval in one go, skipping current stages.
 
-Each stage's stamp (eval/stamps.py) sits next to its outputs: recon/.stamp-recon.json,
+Each stage's stamp (pipeline/stamps.py) sits next to its outputs: recon/.stamp-recon.json,
 gt/.stamp-object.json, gt/.stamp-part-NAME.json (not in gt/parts/: every JSON there is read as a
 part), gt/.stamp-labels.json, eval/.stamp-eval.json.
 """
@@ -13,7 +13,7 @@ from core.config import config_dict
 from core.errors import ToolkitError
 from core.gapart import get_class
 from core.lock import session_lock
-from core.session import Session
+from core.formats import Session
 
 from .stamps import Stage, json_digest, portable, run_stages
 
