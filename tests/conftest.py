@@ -4,10 +4,19 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
+TOTE_SUBSET = REPO / "tests" / "data" / "realsense_tote_subset"  # 16 real frames, in the repo (its README)
+
+
+@pytest.fixture(scope="session")
+def tote() -> Path:
+    """A real RealSense recording in the tsdf-fusion layout: the first 16 frames of the tote."""
+    assert TOTE_SUBSET.is_dir(), f"test data missing at {TOTE_SUBSET}"
+    return TOTE_SUBSET
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
+    """The project's shared data beside the repo: only slow tests and benchmarks use it."""
     path = SHARED_DATA
     assert path.is_dir(), f"shared data not found at {path}"
     return path

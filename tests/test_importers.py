@@ -16,16 +16,16 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def tote_session(shared_data, tmp_path_factory):
+def tote_session(tote, tmp_path_factory):
     out = tmp_path_factory.mktemp("tote") / "s"
-    r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(shared_data / "realsense_tote"), str(out)])
+    r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(tote), str(out)])
     assert r.exit_code == 0, r.output
     return Session.load(out)
 
 
-def test_tote_import_against_its_files(tote_session, shared_data):
-    s, src = tote_session, shared_data / "realsense_tote"
-    assert len(s) == 50
+def test_tote_import_against_its_files(tote_session, tote):
+    s, src = tote_session, tote
+    assert len(s) == 16
     assert s.depth_scale_m == 0.001
     K = np.loadtxt(src / "intrinsics.K.txt")
     for cam in (s.depth_camera, s.color_camera):  # registered: one camera for both
@@ -43,9 +43,9 @@ def test_tote_import_against_its_files(tote_session, shared_data):
         np.testing.assert_array_equal(T_wc[i], np.loadtxt(src / f"frame-{n:06d}.pose.txt"))
 
 
-def small_tote(shared_data, tmp_path, n=3):
+def small_tote(tote, tmp_path, n=3):
     """A copy of the first n tote frames (+ intrinsics) to break."""
-    src = shared_data / "realsense_tote"
+    src = tote
     dst = tmp_path / "tote"
     dst.mkdir()
     shutil.copy(src / "intrinsics.K.txt", dst)
@@ -55,12 +55,12 @@ def small_tote(shared_data, tmp_path, n=3):
     return dst
 
 
-def test_tsdf_fusion_bad_input(shared_data, tmp_path):
+def test_tsdf_fusion_bad_input(tote, tmp_path):
     out = tmp_path / "s"
     imp = ["capture", "import", "tsdf-fusion"]
     r = runner.invoke(cli.app, imp + [str(tmp_path / "missing"), str(out)])
     assert r.exit_code == 1 and "missing: source folder not found" in r.output
-    src = small_tote(shared_data, tmp_path)
+    src = small_tote(tote, tmp_path)
     (src / "intrinsics.K.txt").rename(tmp_path / "K.txt")
     r = runner.invoke(cli.app, imp + [str(src), str(out)])
     assert r.exit_code == 1 and "no camera-intrinsics.txt or intrinsics.K.txt" in r.output
@@ -74,7 +74,7 @@ def test_tsdf_fusion_bad_input(shared_data, tmp_path):
     assert r.exit_code == 1 and "frame-000017.depth.png: missing or not a readable image" in r.output
     assert json.loads((out / "session.json").read_text()) == good and len(Session.load(out)) == 3
     # mismatched sizes
-    shutil.copy(shared_data / "realsense_tote" / "frame-000017.depth.png", bad)
+    shutil.copy(tote / "frame-000017.depth.png", bad)
     col = cv2.imread(str(src / "frame-000019.color.png"))
     cv2.imwrite(str(src / "frame-000019.color.png"), col[:240, :320])
     r = runner.invoke(cli.app, imp + [str(src), str(tmp_path / "s2")])

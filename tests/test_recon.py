@@ -212,14 +212,27 @@ def test_relocalisation_and_dropped_frames(synth, tmp_path):
     assert err < 0.015 and per_frame[10:13].max() < 0.02, (err, per_frame[10:13])
 
 
-def test_tote_recording(shared_data, tmp_path):
-    """The real, sparse RealSense recording against its reference poses (the 10 mm target)."""
+def test_tote_recording(tote, tmp_path):
+    """16 frames of the real, sparse RealSense recording against its reference poses (the paper's
+    10 mm target; measured 2.0 mm, so a CPU's floating-point path cannot move it across)."""
+    root = tmp_path / "tote"
+    import_tsdf_fusion(tote, root)
+    summary = run(root)
+    assert summary["tracked"] == 16 and summary["fused"] == 16
+    assert summary["tracking"]["verdict"] == "ok"
+    err, _, _ = ate(_poses(_traj(root)), Session.load(root).gt_T_wc())
+    assert err < 0.010, f"ATE {err * 1000:.1f} mm"
+
+
+@pytest.mark.slow
+def test_tote_recording_full(shared_data, tmp_path):
+    """All 50 frames of the recording (../shared/data): the 10 mm target (measured 4.7-6 mm)."""
     root = tmp_path / "tote"
     import_tsdf_fusion(shared_data / "realsense_tote", root)
     summary = run(root)
     assert summary["tracked"] == 50 and summary["fused"] == 50
     err, _, _ = ate(_poses(_traj(root)), Session.load(root).gt_T_wc())
-    assert err < 0.010, f"ATE {err * 1000:.1f} mm"  # measured 4.7-6 mm
+    assert err < 0.010, f"ATE {err * 1000:.1f} mm"
 
 
 def test_degenerate_plane_follows_the_prior():
