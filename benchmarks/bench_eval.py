@@ -149,6 +149,7 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
     import eval as evaluation
     from core.formats import Session
     from eval.scoring import score_frames
+    from safag.predictor import apply_mount_rule, predict_items
     from safag.scene import DRAWER_CLASS, HANDLE_CLASSES, MountRule
 
     classes = (DRAWER_CLASS, *HANDLE_CLASSES)
@@ -159,12 +160,12 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
         s = Session.load(d)
         labels = formats.load_labels(s)
         items, _ = evaluation.segment_all(s, labels, cfg)
-        runs.append((labels, items, evaluation.predict_items(items, None, cfg)))
+        runs.append((labels, items, predict_items(items, None, cfg.model_subsets, cfg.batch_size)))
 
     def score(rule):
         err: dict = {c: [] for c in classes}
         for labels, items, preds in runs:
-            new = evaluation.mount_rule(items, preds, rule)[0] if rule else preds
+            new = apply_mount_rule(items, preds, rule)[0] if rule else preds
             for r in score_frames(labels, new)[0]:
                 if r["class"] in classes:
                     err[r["class"]].append(r["rot_err_deg"])
@@ -278,7 +279,6 @@ def main():
 
     check, all_labels = [], {}
     if ok:
-        import eval as evaluation
         from core.formats import Session
 
         all_labels = {f"{r['tag']}/{n}": lab for r in ok

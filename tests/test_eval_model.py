@@ -68,7 +68,7 @@ def test_model_subsets_overrides_the_checkpoint_ensemble(tiny_checkpoint):
     from dataclasses import replace
 
     import safag
-    from eval import EvalConfig, predict_items
+    from safag.predictor import predict_items
 
     rng = np.random.default_rng(0)
     items = [{"part": "knob", "class": "hinge_knob", "index": i,
@@ -78,9 +78,9 @@ def test_model_subsets_overrides_the_checkpoint_ensemble(tiny_checkpoint):
     for subsets in (1, 4):
         model.post_cfg = replace(model.post_cfg, subsets=subsets)
         want = safag.predict_batch(model, pts, cls)
-        got = predict_items(items, tiny_checkpoint, EvalConfig(model_subsets=subsets if subsets == 1 else 0))
+        got = predict_items(items, tiny_checkpoint, model_subsets=subsets if subsets == 1 else 0)
         for i, T in enumerate(want):
             np.testing.assert_allclose(got["knob"][i], T, atol=1e-6)
     # the two settings really differ: the ensemble's translation is the mean over its draws
-    one, four = (predict_items(items, tiny_checkpoint, EvalConfig(model_subsets=m))["knob"] for m in (1, 0))
+    one, four = (predict_items(items, tiny_checkpoint, model_subsets=m)["knob"] for m in (1, 0))
     assert not all(np.allclose(one[i], four[i], atol=1e-6) for i in range(3))

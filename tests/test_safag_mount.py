@@ -1,5 +1,5 @@
 """Scene-level cue: a fixed handle's and a drawer's axes from the front the handle stands on
-(safag/scene.py ``front_at_handle``, ``handle_on_front``, ``drawer_on_front``; eval ``mount_rule``).
+(safag/scene.py ``front_at_handle``, ``handle_on_front``, ``drawer_on_front``; safag/predictor.py ``apply_mount_rule``).
 
 The scene: a drawer 38 cm deep with a 30 x 10 cm front, pulled open so that one tray wall shows,
 seen 75 deg off its pull axis (past the training views, where the network is tens of degrees off),
@@ -10,7 +10,7 @@ import pytest
 from core.errors import ShapeError
 from core.pose_errors import rotation_error_deg
 from core.se3 import make_T, rot_axis_angle
-from eval import mount_rule
+from safag.predictor import apply_mount_rule as mount_rule
 from safag.scene import MountRule, drawer_on_front, front_at_handle, handle_on_front
 
 FRONT_X = 0.19  # the front's outer face, drawer frame (box centre at the origin)

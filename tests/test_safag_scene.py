@@ -5,7 +5,7 @@ import pytest
 from core.errors import ShapeError
 from core.pose_errors import rotation_error_deg
 from core.se3 import make_T, rot_axis_angle
-from eval import handle_side_rule
+from safag.predictor import handle_side_rule
 from safag.scene import HandleRule, door_side_from_handles
 
 SIZE = np.array([0.40, 0.30, 0.02])  # x along the hinge, hinge edge at y = -0.15
