@@ -82,8 +82,10 @@ def assert_refused(r, *needles, code: int = 1) -> str:
 
 
 def assert_unchanged(before: dict, root: Path) -> None:
+    """Every file present before is byte-for-byte the same (but .lock, whose text is the lock's own
+    state: the holder's name while one holds it)."""
     after = hashes(root)
-    changed = sorted(k for k, v in before.items() if after.get(k) != v)
+    changed = sorted(k for k, v in before.items() if after.get(k) != v and k != ".lock")
     assert not changed, f"changed or lost: {changed[:10]}"
     assert not list(root.rglob(".staging-*")), "a staging folder was left behind"
 
@@ -268,17 +270,37 @@ def test_read_only_session_is_one_line(session):
 
 
 # ---- two writers at once --------------------------------------------------------------------
+HOLDER = """
+import sys
+from core.lock import session_lock
+with session_lock(sys.argv[1], command="gapart eval " + sys.argv[1]):
+    print("held", flush=True)
+    sys.stdin.readline()
+"""
+
+
 def test_a_second_writer_is_refused_naming_the_holder(session):
-    before = hashes(session / "gt")
-    holder = start("eval", session)  # the model's eval: tens of seconds under the lock
+    """A process holds the session's lock (the real lock, in its own process, for as long as the
+    test says: no race with how fast a real stage runs); every writer command is refused at once,
+    naming it, and with --wait one waits and then runs."""
+    before = hashes(session)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(session)], cwd=REPO, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: lock_held(session) or holder.poll() is not None, what="the first writer's lock")
-        r = cli("gt", "labels", session)
-        assert_refused(r, str(session), f"pid {holder.pid}", "eval", "--wait")
-        assert_unchanged(before, session / "gt")
+        assert holder.stdout.readline().strip() == "held"
+        for args in (["recon", session], ["gt", "labels", session],
+                     ["eval", session, "--predictions", session / "eval" / "predictions.json"],
+                     ["gt", "part", session, "--name", "x", "--class", "slider_drawer", "--gapartnet-annotation",
+                      session / "reference" / "link_annotation_gapartnet.json", "--link", "x"]):
+            assert_refused(cli(*args), str(session), f"pid {holder.pid}", "gapart eval", "--wait")
+        assert_unchanged(before, session)
+        waiter = start("gt", "labels", session, "--wait")
+        time.sleep(3)
+        assert waiter.poll() is None  # still waiting for the holder
     finally:
-        out, err = holder.communicate(timeout=600)
-    assert holder.returncode == 0, err[-2000:]
+        holder.communicate("\n", timeout=60)
+    _, err = waiter.communicate(timeout=600)
+    assert waiter.returncode == 0, err[-2000:]
 
 
 def test_two_gt_labels_at_once_lose_no_mask(session, valid):
@@ -295,42 +317,72 @@ def test_two_gt_labels_at_once_lose_no_mask(session, valid):
 
 
 # ---- Ctrl-C and kill at several points ------------------------------------------------------
-INTERRUPTS = [
-    ("recon", lambda s: ["recon", s], ".staging-recon", 0.3),  # tracking
-    ("recon", lambda s: ["recon", s], ".staging-recon", 2.5),  # fusion or the mesh write
-    ("gt labels", lambda s: ["gt", "labels", s], ".staging-labels", 0.5),
-    ("eval", lambda s: ["eval", s], ".lock", 1.0),  # the model running
-    ("eval", lambda s: ["eval", s], ".lock", 8.0),
-]
+class Watched:
+    """A CLI process whose stderr (its progress bars) is read as it runs, so a test can act at a
+    point of the work rather than after a time: the verdict does not depend on the CPU's speed."""
+
+    def __init__(self, *args):
+        import threading
+
+        self.p = subprocess.Popen([sys.executable, "cli.py", *map(str, args)], cwd=REPO, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True, bufsize=0)
+        self.err = ""
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self):
+        while chunk := self.p.stderr.read(256):
+            self.err += chunk
+
+    def wait_until(self, pattern: str, at_least: int = 0, timeout_s: float = 300) -> None:
+        """Until ``pattern`` shows in stderr, with its group (a progress count) >= ``at_least``: tqdm
+        skips counts between refreshes, so no exact count is waited for."""
+        import re
+
+        def seen():
+            return any(int(m.group(1) or 0) >= at_least for m in re.finditer(pattern, self.err))
+        wait_for(lambda: seen() or self.p.poll() is not None, timeout_s, pattern)
+        assert self.p.poll() is None, f"finished before {pattern!r}: {self.err[-1500:]}"
+
+    def finish(self, timeout_s: float = 300) -> int:
+        self.p.wait(timeout=timeout_s)
+        self.reader.join(timeout=10)
+        return self.p.returncode
 
 
-@pytest.mark.parametrize("name,args,marker,delay_s", INTERRUPTS, ids=[f"{n}+{d}s" for n, _, _, d in INTERRUPTS])
-def test_ctrl_c_leaves_everything_as_it_was(session, name, args, marker, delay_s):
+INTERRUPTS = {  # where: (command, the progress bar to watch, the count it must reach)
+    "recon tracking": (["recon"], r"tracking:[^|]*\|[^|]*\| *(\d+)/30", 5),
+    "recon fusion": (["recon"], r"fusion:[^|]*\|[^|]*\| *(\d+)/30", 5),
+    "gt labels": (["gt", "labels"], r"labels:[^|]*\|[^|]*\| *(\d+)/30", 5),
+    "eval segmenting": (["eval"], r"segment:[^|]*\|[^|]*\| *(\d+)/30", 10),
+    "eval model": (["eval"], r"model:()", 0),
+}
+
+
+@pytest.mark.parametrize("where", list(INTERRUPTS))
+def test_ctrl_c_leaves_everything_as_it_was(session, where):
+    args, pattern, at_least = INTERRUPTS[where]
     before = hashes(session)
-    p = start(*args(session))
-    wait_for(lambda: (session / marker).exists() and (marker != ".lock" or lock_held(session)) or p.poll() is not None,
-             what=marker)
-    time.sleep(delay_s)
-    p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=300)
-    # the delays are a small part of each stage's run; a stage that finished first would exit 0
-    assert p.returncode == 130, f"{name}: exit {p.returncode}: {err[-1500:]}"
-    assert "Traceback" not in err and "interrupted" in err
+    w = Watched(*args, session)
+    w.wait_until(pattern, at_least)
+    w.p.send_signal(signal.SIGINT)
+    assert w.finish() == 130, f"{where}: {w.err[-1500:]}"
+    assert "Traceback" not in w.err and "interrupted" in w.err
     assert_unchanged(before, session)
 
 
 def test_a_killed_recon_is_cleaned_up_by_the_next_run(session):
     before = hashes(session)
-    p = start("recon", session)
-    wait_for(lambda: (session / ".staging-recon").exists(), what="recon's staging folder")
-    time.sleep(0.5)
-    p.kill()
-    p.communicate(timeout=60)
+    w = Watched("recon", session)
+    w.wait_until(*INTERRUPTS["recon fusion"][1:])
+    w.p.kill()
+    w.finish()
     left = {k: v for k, v in hashes(session).items() if not k.startswith(".staging-")}
     # killed before its commit: nothing replaced (.lock keeps the dead holder's name: harmless, the
     # kernel released the flock with the process)
     assert all(left.get(k) == v for k, v in before.items() if k != ".lock")
-    r = cli("gt", "labels", session)  # any stage's next run clears what the killed one left
+    assert (session / ".staging-recon").is_dir()  # what the killed run had staged is still there ...
+    r = cli("gt", "labels", session)  # ... and any stage's next run clears it
     assert r.returncode == 0, r.stderr[-2000:]
     assert not list(session.glob(".staging-*"))
 
