@@ -183,7 +183,7 @@ def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording")
 
 @import_app.command("tsdf-fusion")
 @user_errors
-def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXXXXX.color/depth.png + pose.txt"),
+def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXXXXX.color.png|jpg, .depth.png, .pose.txt"),
                        out: Path = typer.Argument(..., help="new session folder"),
                        overwrite: bool = typer.Option(False, help="replace a session already in OUT")):
     """Import the tsdf-fusion layout (e.g. shared/data/realsense_tote); poses -> ground_truth.T_wc."""
@@ -191,6 +191,10 @@ def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXX
 
     s = run(src, out, overwrite=overwrite)
     typer.echo(f"imported {len(s)} frames into {out} (poses as ground_truth.T_wc)")
+    info = s.data["capture"]
+    if info["poses_reorthonormalised"]:
+        typer.echo(f"note: {info['poses_reorthonormalised']} of {len(s)} pose rotations were orthonormal only to "
+                   f"{info['pose_max_orthonormal_error']:.1e}; projected onto the nearest rotation")
 
 
 @import_app.command("tum")

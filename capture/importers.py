@@ -1,8 +1,10 @@
 """`capture import`: other RGB-D layouts as a session; their camera poses become ground_truth.T_wc.
 
-- tsdf-fusion (Princeton; the layout of shared/data/realsense_tote): frame-XXXXXX.color.png,
-  .depth.png (mm, registered to colour), .pose.txt (4x4 T_wc) and camera-intrinsics.txt or
-  intrinsics.K.txt (3x3 K).
+- tsdf-fusion (Princeton; the layout of shared/data/realsense_tote): frame-XXXXXX.color.png (or
+  .color.jpg, as 7-Scenes-style recordings ship it), .depth.png (mm, registered to colour), .pose.txt
+  (4x4 T_wc) and camera-intrinsics.txt or intrinsics.K.txt (3x3 K). Poses written by other systems
+  are orthonormal only to about 1e-4: a rotation within ``pose_orthonormal_tol`` of one is projected
+  onto the nearest rotation (and counted in the import's report); anything further is refused.
 - TUM RGB-D: rgb.txt, depth.txt ("timestamp path") and groundtruth.txt ("timestamp tx ty tz qx qy
   qz qw"), depth 5000 units per metre, registered to colour.
 
@@ -20,10 +22,9 @@ import numpy as np
 from core.camera import PinholeCamera
 from core.config import config_dict
 from core.errors import ToolkitError
-from core.se3 import rigidity_problem
-from core.formats import Session, SessionWriter
+from core.se3 import RIGID_TOL, project_to_rotation, rigidity_problem
+from core.formats import Session, SessionWriter, staged_output
 
-from core.formats import staged_output
 from .rs_frames import Calibration, session_data_for
 
 # TUM's published RGB intrinsics (fx, fy, cx, cy) and distortion (k1, k2, p1, p2, k3); the depth
@@ -100,42 +101,61 @@ def _write_frames(tmp: Path, cal: Calibration, pairs, info: dict, T_wc=None) -> 
 class TsdfFusionSettings:
     depth_scale_m: float = 0.001  # tsdf-fusion depth PNGs are millimetres
     nominal_fps: float = 30.0  # no timestamps in the layout: stamp_s = (frame number - first) / nominal_fps
+    pose_orthonormal_tol: float = 1e-2  # largest |R R^T - I| entry re-orthonormalised; beyond it: refused
 
 
-_TSDF_FRAME = re.compile(r"^frame-(\d+)\.color\.png$")
+_TSDF_FRAME = re.compile(r"^frame-(\d+)\.color\.(png|jpg|jpeg)$")
+
+
+def rigid_pose(path: Path, T: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+    """``T`` as a rigid transform and how far its rotation was from orthonormal (max |R R^T - I|):
+    within ``tol`` the rotation is projected onto the nearest one (SVD); a reflection, a bad last
+    row or a larger deviation is a ToolkitError naming the file."""
+    R = T[:3, :3]
+    dev = float(np.abs(R @ R.T - np.eye(3)).max())
+    if dev > tol or np.linalg.det(R) <= 0 or not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+        raise ToolkitError(f"{path}: not a rigid camera-to-world pose: {rigidity_problem(T) or 'a reflection'} "
+                           f"(rotation off orthonormal by {dev:.1e}; up to {tol:g} is re-orthonormalised)")
+    if rigidity_problem(T) is None:
+        return T, dev
+    out = T.copy()
+    out[:3, :3] = project_to_rotation(R)
+    return out, dev
 
 
 def import_tsdf_fusion(src, out, settings: TsdfFusionSettings = TsdfFusionSettings(), overwrite: bool = False) -> Session:
     src = Path(src)
     if not src.is_dir():
         raise ToolkitError(f"{src}: source folder not found")
-    numbers = sorted(int(m.group(1)) for p in src.iterdir() if (m := _TSDF_FRAME.match(p.name)))
+    colors = {int(m.group(1)): p for p in src.iterdir() if (m := _TSDF_FRAME.match(p.name))}
+    numbers = sorted(colors)
     if not numbers:
-        raise ToolkitError(f"{src}: no frame-XXXXXX.color.png files (is this a tsdf-fusion folder?)")
+        raise ToolkitError(f"{src}: no frame-XXXXXX.color.png (or .color.jpg) files (is this a tsdf-fusion folder?)")
     K_path = next((src / n for n in ("camera-intrinsics.txt", "intrinsics.K.txt") if (src / n).is_file()), None)
     if K_path is None:
         raise ToolkitError(f"{src}: no camera-intrinsics.txt or intrinsics.K.txt (the 3x3 intrinsic matrix); add one")
     K = _read_matrix(K_path, (3, 3))
     name = lambda n, kind: src / f"frame-{n:06d}.{kind}"  # noqa: E731
-    first = read_color(name(numbers[0], "color.png"))
+    first = read_color(colors[numbers[0]])
     cam = PinholeCamera(first.shape[1], first.shape[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
     if cam.problem():
         raise ToolkitError(f"{K_path}: unusable intrinsics for {cam.width_px}x{cam.height_px} images: {cam.problem()}")
-    poses = []
+    poses, fixed, worst = [], 0, 0.0
     for n in numbers:  # read every pose before writing anything: they are small
         for kind in ("depth.png", "pose.txt"):
             if not name(n, kind).is_file():
-                raise ToolkitError(f"{name(n, kind)}: missing (every frame needs color.png, depth.png and pose.txt)")
-        T = _read_matrix(name(n, "pose.txt"), (4, 4))
-        if rigidity_problem(T):
-            raise ToolkitError(f"{name(n, 'pose.txt')}: not a rigid camera-to-world pose: {rigidity_problem(T)}")
+                raise ToolkitError(f"{name(n, kind)}: missing (every frame needs color, depth.png and pose.txt)")
+        T, dev = rigid_pose(name(n, "pose.txt"), _read_matrix(name(n, "pose.txt"), (4, 4)), settings.pose_orthonormal_tol)
+        fixed += dev > RIGID_TOL
+        worst = max(worst, dev)
         poses.append(T)
     device_txt = src / "device.txt"
     device = device_txt.read_text().strip().splitlines()[0] if device_txt.is_file() else "imported (tsdf-fusion)"
     cal = Calibration(cam, cam, settings.depth_scale_m, np.eye(4), {"name": device, "serial": "", "firmware": ""})
     info = {"source": "tsdf-fusion", "path": str(src.resolve()), "intrinsics": K_path.name,
-            "settings": config_dict(settings)}
-    pairs = [(name(n, "color.png"), name(n, "depth.png"), (n - numbers[0]) / settings.nominal_fps, {"source_frame": n})
+            "settings": config_dict(settings), "poses_reorthonormalised": int(fixed),
+            "pose_max_orthonormal_error": worst}
+    pairs = [(colors[n], name(n, "depth.png"), (n - numbers[0]) / settings.nominal_fps, {"source_frame": n})
              for n in numbers]
     with staged_output(out, overwrite) as tmp:
         _write_frames(tmp, cal, pairs, info, poses)

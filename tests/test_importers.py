@@ -191,3 +191,35 @@ def test_tum_intrinsics_choice_and_bad_input(tmp_path):
     r = runner.invoke(cli.app, tum + [str(tmp_path / "seq"), str(tmp_path / "c")])
     assert r.exit_code == 1 and "depth.txt: not found" in r.output
     assert not (tmp_path / "c").exists()
+
+
+def test_tsdf_fusion_jpg_colour_and_slightly_skewed_poses(tote, tmp_path):
+    """Real pose files from other systems are orthonormal only to ~1e-4 (a 1000-frame Kinect
+    sequence: 1e-4..4e-4) and colour comes as .color.jpg: both import; the rotations are projected
+    onto the nearest ones (within 1e-9 of orthonormal after) and counted; a pose skewed by 5e-2 is
+    refused naming its file."""
+    src = small_tote(tote, tmp_path, n=3)
+    for k in range(3):
+        png = src / f"frame-{15 + 2 * k:06d}.color.png"
+        cv2.imwrite(str(png.with_suffix(".jpg")), cv2.imread(str(png)))
+        png.unlink()
+    pose = src / "frame-000017.pose.txt"
+    T = np.loadtxt(pose)
+    T_skew = T.copy()
+    T_skew[:3, :3] = T[:3, :3] @ (np.eye(3) + np.diag([3e-4, -2e-4, 1e-4]))  # scale error ~3e-4, like the Kinect poses
+    np.savetxt(pose, T_skew)
+    r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(src), str(tmp_path / "s")])
+    assert r.exit_code == 0, r.output
+    assert "1 of 3 pose rotations" in r.output
+    s = Session.load(tmp_path / "s")
+    assert len(s) == 3 and s.data["capture"]["poses_reorthonormalised"] == 1
+    R = s.gt_T_wc()[1][:3, :3]
+    assert np.abs(R @ R.T - np.eye(3)).max() < 1e-9
+    assert np.abs(R - T[:3, :3]).max() < 1e-3  # the nearest rotation: within the skew of the original
+    jpg = cv2.imread(str(src / "frame-000015.color.jpg"))
+    assert np.array_equal(s.read_color(0), jpg)  # the decoded JPEG, stored losslessly
+    T_skew[:3, :3] = T[:3, :3] @ (np.eye(3) + np.diag([5e-2, 0, 0]))
+    np.savetxt(pose, T_skew)
+    r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(src), str(tmp_path / "s2")])
+    assert r.exit_code == 1 and "frame-000017.pose.txt" in r.output and "re-orthonormalised" in r.output
+    assert not (tmp_path / "s2").exists()
