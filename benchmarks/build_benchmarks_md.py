@@ -1,18 +1,117 @@
-"""Assemble BENCHMARKS.md from benchmarks/results/*.md (each written by a benchmark script)."""
+"""Assemble BENCHMARKS.md from benchmarks/results/*.md (each written by a benchmark script).
+
+It opens with one table of the headline figures against their targets, each with its date and
+commit (older results did not record one). A section is marked stale when the code it measures
+changed after it was measured (git log of the folders in ``MEASURES``).
+"""
 from __future__ import annotations
 
+import datetime as dt
+import json
+import subprocess
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
 ORDER = ["recon", "gt", "safag", "eval"]
+
+# result file -> the code whose change makes it stale
+MEASURES = {
+    "recon": ["recon", "synth", "core/camera.py", "core/se3.py"],
+    "gt": ["gt_tools", "recon", "synth"],
+    "safag": ["safag", "synth"],
+    "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline"],
+    "capture": ["capture"],
+    "synth": ["synth"],
+}
+
+
+def _mean(rows, key):
+    vals = [r[key] for r in rows if r.get(key) is not None and not str(r.get("session", "")).startswith("tote")]
+    return sum(vals) / len(vals) if vals else None
+
+
+# (result file, figure, value from its JSON, unit, target, met(value))
+HEADLINES = [
+    ("recon", "recon: ATE after refinement, synthetic mean", lambda d: 1000 * _mean(d["rows"], "ate_refined_m"),
+     "mm", "<= 3", lambda v: v <= 3),
+    ("recon", "recon: mesh Chamfer, synthetic mean", lambda d: 1000 * _mean(d["rows"], "chamfer_m"), "mm", "<= 3",
+     lambda v: v <= 3),
+    ("recon", "recon: time per frame, synthetic mean",
+     lambda d: _mean([{**r, "t": r["ms_per_frame"]["total"]} for r in d["rows"]], "t"), "ms", "<= 250",
+     lambda v: v <= 250),
+    ("gt", "gt: object registrations correct", lambda d: 100 * d["success"] / d["n"], "%", "100", lambda v: v >= 100),
+    ("gt", "gt: picks, rotation error median", lambda d: d["picks_rot_median_deg"], "deg", "<= 0.5", lambda v: v <= 0.5),
+    ("safag", "SAFAG network alone, seen, mean rot (SAFAG protocol)",
+     lambda d: d["seen"]["safag_network_only"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
+    ("safag", "SAFAG network alone, unseen, mean rot (SAFAG protocol)",
+     lambda d: d["unseen"]["safag_network_only"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83",
+     lambda v: v <= 10.83),
+    ("safag", "SAFAG network + post-steps, seen, mean rot (SAFAG protocol)",
+     lambda d: d["seen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
+    ("safag", "SAFAG network + post-steps, unseen, mean rot (SAFAG protocol)",
+     lambda d: d["unseen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83", lambda v: v <= 10.83),
+    ("eval", "eval: SAFAG + scene rules on pipeline labels, mean rot",
+     lambda d: d["pooled_vs_labels"]["mean_over_classes"]["rot_err_deg"], "deg", "none set", None),
+    ("eval", "demo: total time", lambda d: d["demo"]["total_s"], "s", "none set", None),
+]
+
+
+def _last_change(paths) -> dt.datetime | None:
+    out = subprocess.run(["git", "-C", str(REPO), "log", "-1", "--format=%cI", "--", *paths],
+                         capture_output=True, text=True).stdout.strip()
+    return dt.datetime.fromisoformat(out) if out else None
+
+
+def _measured(d: dict) -> dt.datetime | None:
+    try:
+        return dt.datetime.strptime(d["date"], "%Y-%m-%d %H:%M UTC").replace(tzinfo=dt.timezone.utc)
+    except (KeyError, ValueError):
+        return None
+
+
+def staleness(name: str, d: dict) -> str | None:
+    """Why result ``name`` is stale, or None."""
+    changed, measured = _last_change(MEASURES.get(name, [])), _measured(d)
+    if changed and measured and changed > measured:
+        return f"stale: the code it measures changed on {changed:%Y-%m-%d %H:%M} UTC, after it was measured"
+    return None
+
+
+def headline_table(data: dict) -> str:
+    lines = ["| figure | value | target | met | measured | commit |", "|---|---|---|---|---|---|"]
+    for name, figure, get, unit, target, met in HEADLINES:
+        d = data.get(name)
+        if d is None:
+            continue
+        try:
+            v = get(d)
+        except (KeyError, TypeError, ZeroDivisionError):
+            continue
+        ok = "-" if met is None else ("yes" if met(v) else "**no**")
+        commit = d.get("commit") or "not recorded"
+        if d.get("commit") and not d.get("clean", True):
+            commit += " (uncommitted changes)"
+        when = d.get("date", "?") + (" (stale)" if staleness(name, d) else "")
+        lines.append(f"| {figure} | {v:.2f} {unit} | {target} | {ok} | {when} | {commit} |")
+    return "\n".join(lines)
 
 
 def main() -> None:
-    results = sorted((REPO / "benchmarks" / "results").glob("*.md"))
+    results = sorted(RESULTS.glob("*.md"))
     key = lambda p: (next((i for i, o in enumerate(ORDER) if p.stem.startswith(o)), len(ORDER)), p.stem)
+    data = {p.stem: json.loads(p.read_text()) for p in RESULTS.glob("*.json")}
     parts = ["# Benchmarks\n\nEvery section below was written by the script named in its command line "
-             "(`benchmarks/bench_*.py`); this file is assembled by `.venv/bin/python benchmarks/build_benchmarks_md.py`.\n"]
-    parts += [p.read_text() for p in sorted(results, key=key)]
+             "(`benchmarks/bench_*.py`); this file is assembled by `.venv/bin/python benchmarks/build_benchmarks_md.py`.\n",
+             "## Headline figures\n\n" + headline_table(data) + "\n\n'stale': the code the figure measures changed "
+             "after it was measured (git log of the measured folders); re-run its script.\n"]
+    for p in sorted(results, key=key):
+        text = p.read_text()
+        why = staleness(p.stem, data.get(p.stem, {})) if p.stem in MEASURES else None
+        if why:
+            head, _, rest = text.partition("\n")
+            text = f"{head}\n\n> **{why}.**\n{rest}"
+        parts.append(text)
     (REPO / "BENCHMARKS.md").write_text("\n".join(parts))
     print(f"BENCHMARKS.md: {len(results)} sections")
 
