@@ -317,6 +317,13 @@ def test_two_gt_labels_at_once_lose_no_mask(session, valid):
 
 
 # ---- Ctrl-C and kill at several points ------------------------------------------------------
+def _default_sigint():
+    """A job started in the background by a non-interactive shell (as CI may start this suite)
+    inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler: give the child
+    the default disposition, as a terminal would."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Watched:
     """A CLI process whose stderr (its progress bars) is read as it runs, so a test can act at a
     point of the work rather than after a time: the verdict does not depend on the CPU's speed."""
@@ -325,7 +332,7 @@ class Watched:
         import threading
 
         self.p = subprocess.Popen([sys.executable, "cli.py", *map(str, args)], cwd=REPO, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True, bufsize=0)
+                                  stderr=subprocess.PIPE, text=True, bufsize=0, preexec_fn=_default_sigint)
         self.err = ""
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
