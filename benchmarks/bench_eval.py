@@ -159,7 +159,7 @@ def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
         print(f"[bench_eval] mount grid: the model on {d.name}", flush=True)
         s = Session.load(d)
         labels = formats.load_labels(s)
-        items, _ = evaluation.segment_all(s, labels, cfg)
+        items, _ = evaluation.oracle_segmentation(s, labels, cfg)
         runs.append((labels, items, predict_items(items, None, cfg.model_subsets, cfg.batch_size)))
 
     def score(rule):

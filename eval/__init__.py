@@ -38,9 +38,14 @@ class EvalConfig:
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
 
-def segment_all(session: Session, labels: dict, cfg: EvalConfig, progress=None):
-    """Segmented, sampled points of every visible (part, frame). Returns (items, skipped): items are
-    {"part", "class", "index", "points_c" (n_points, 3) float32, "n_segmented"}."""
+SEGMENTATION = "oracle: each label's own mask and box pick the part's points"
+
+
+def oracle_segmentation(session: Session, labels: dict, cfg: EvalConfig, progress=None):
+    """Segmented, sampled points of every visible (part, frame), taken with the label's own mask and
+    box: an oracle segmentation, so the scores measure pose estimation alone, not detection.
+    Returns (items, skipped): items are {"part", "class", "index", "points_c" (n_points, 3) float32
+    in the depth camera, metres, "n_segmented"}."""
     pos = {int(f["index"]): i for i, f in enumerate(session.frames)}
     cam = session.depth_camera
     rng = np.random.default_rng(cfg.seed)
@@ -157,12 +162,13 @@ def _run_locked(session_dir, cfg, checkpoint, predictions, out_dir, progress) ->
             raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
         from safag.predictor import predict_scene
 
-        items, skipped = segment_all(session, labels, cfg, progress)
+        items, skipped = oracle_segmentation(session, labels, cfg, progress)
         preds, method, source = predict_scene(items, checkpoint, model_subsets=cfg.model_subsets,
                                               batch_size=cfg.batch_size, mount_rule=cfg.mount_rule,
                                               handle_rule=cfg.handle_rule, progress=progress)
     rows, missing = score_frames(labels, preds)
     scores = {"session": str(session.root), "method": method, **source, "config": config_dict(cfg),
+              "segmentation": SEGMENTATION if predictions is None else "the predictions file's own",
               "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing, "skipped": skipped}
     gallery = render_gallery(session, labels, preds, rows, cfg)
     html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
