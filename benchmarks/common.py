@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
 sys.path.insert(0, str(REPO))
 
-from core.provenance import code_commit, commit_line, machine_info  # noqa: E402
+from core.provenance import code_commit, machine_info  # noqa: E402
 
 
 def peak_rss_mb() -> float:
@@ -33,12 +33,14 @@ def write_result(name: str, title: str, body_md: str, data: dict | None = None) 
     from core.io import write_json_atomic, write_text_atomic
 
     RESULTS.mkdir(parents=True, exist_ok=True)
+    code = code_commit()  # before this call writes anything
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     md = (f"## {title}\n\n- Command: `{command_line()}`\n- Machine: {machine_info()}\n- Date: {stamp}\n"
-          f"- Commit: {commit_line()}\n\n{body_md.strip()}\n")
+          f"- Commit: {code['commit']} ({'clean tree' if code['clean'] else 'with uncommitted changes'})\n\n"
+          f"{body_md.strip()}\n")
     path = RESULTS / f"{name}.md"
     write_text_atomic(path, md)
     if data is not None:
         write_json_atomic(RESULTS / f"{name}.json", {"command": command_line(), "machine": machine_info(),
-                                                     "date": stamp, **code_commit(), **data})
+                                                     "date": stamp, **code, **data})
     return path

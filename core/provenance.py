@@ -23,15 +23,17 @@ def machine_info() -> str:
     return f"{os.cpu_count()} cores ({cpu}), {mem_gb:.0f} GB RAM, Python {platform.python_version()}, {platform.system()}"
 
 
-def code_commit(repo: Path = REPO) -> dict:
-    """{"commit": short hash or None, "clean": whether tracked files match it} of ``repo``."""
+def code_commit(repo: Path = REPO, ignore: tuple = ("benchmarks/results/", "BENCHMARKS.md")) -> dict:
+    """{"commit": short hash or None, "clean": whether tracked files match it} of ``repo``; changes
+    under ``ignore`` (the measurements themselves) do not count."""
     def git(*args):
         return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=30)
     try:
         head = git("rev-parse", "--short=12", "HEAD")
         if head.returncode != 0:
             return {"commit": None, "clean": False}
-        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
+        dirty = [ln[3:] for ln in git("status", "--porcelain", "--untracked-files=no").stdout.splitlines()
+                 if not ln[3:].startswith(ignore)]
         return {"commit": head.stdout.strip(), "clean": not dirty}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "clean": False}
