@@ -29,16 +29,24 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def file_fingerprint(path: Path, seen=None):
-    """[size, mtime_ns, sha256] of a file, or None where it does not exist. ``seen`` is the same
-    file's fingerprint from a stamp: its hash is reused while size and mtime are unchanged."""
+def size_mtime(path: Path):
+    """[size, mtime_ns] of a file, or None where it does not exist (an output's record)."""
     try:
         st = Path(path).stat()
     except FileNotFoundError:
         return None
-    if isinstance(seen, list) and len(seen) == 3 and seen[:2] == [st.st_size, st.st_mtime_ns]:
+    return [st.st_size, st.st_mtime_ns]
+
+
+def file_fingerprint(path: Path, seen=None):
+    """[size, mtime_ns, sha256] of a file, or None where it does not exist. ``seen`` is the same
+    file's fingerprint from a stamp: its hash is reused while size and mtime are unchanged."""
+    sm = size_mtime(path)
+    if sm is None:
+        return None
+    if isinstance(seen, list) and len(seen) == 3 and seen[:2] == sm:
         return seen
-    return [st.st_size, st.st_mtime_ns, _sha256(path)]
+    return [*sm, _sha256(path)]
 
 
 def portable(path, root) -> str:
@@ -87,13 +95,17 @@ class Stage:
         return {"inputs": {n: file_fingerprint(p, seen.get(n)) for n, p in zip(names, self.inputs)},
                 "params": json_digest(self.params)}
 
-    def is_current(self) -> bool:
+    def status(self) -> tuple[bool, dict]:
+        """(whether the stage is current, its inputs' fingerprint now): one pass over the inputs
+        serves both the check and the stamp written after a run."""
         old = self._old()
+        new = self.fingerprint(old)
         if old is None or not all(Path(p).is_file() for p in self.outputs):
-            return False
-        new, was = self.fingerprint(old), old["fingerprint"]
-        return (new["params"] == was.get("params") and set(new["inputs"]) == set(was.get("inputs") or {})
-                and all(_same_content(v, was["inputs"][k]) for k, v in new["inputs"].items()))
+            return False, new
+        was = old["fingerprint"]
+        current = (new["params"] == was.get("params") and set(new["inputs"]) == set(was.get("inputs") or {})
+                   and all(_same_content(v, was["inputs"][k]) for k, v in new["inputs"].items()))
+        return current, new
 
 
 def run_stages(stages: list[Stage], force: bool = False, on_start=None) -> list[dict]:
@@ -111,16 +123,17 @@ def run_stages(stages: list[Stage], force: bool = False, on_start=None) -> list[
             queue[:0] = made if isinstance(made, list) else [made]
             continue
         st: Stage = item
-        if not force and st.is_current():
+        current, fp = st.status()  # before running: an input changed meanwhile redoes it next time
+        if current and not force:
             done.append({"name": st.name, "ran": False, "time_s": 0.0, "result": None})
             continue
         if on_start:
             on_start(st.name)
-        fp = st.fingerprint(st._old())  # before running: an input changed meanwhile redoes it next time
         t0 = time.perf_counter()
         result = st.fn()
         dt = time.perf_counter() - t0
         write_json_atomic(st.stamp, {"stage": st.name, "fingerprint": fp, "params": st.params,
-                                     "outputs": {portable(p, st.root or st.stamp.parent): file_fingerprint(p) for p in st.outputs}, "time_s": dt})
+                                     "outputs": {portable(p, st.root or st.stamp.parent): size_mtime(p) for p in st.outputs},
+                                     "time_s": dt})
         done.append({"name": st.name, "ran": True, "time_s": dt, "result": result})
     return done
