@@ -63,10 +63,7 @@ def user_errors(fn):
         except OSError as e:
             typer.secho(f"error: {os_error_line(e)}", fg=typer.colors.RED, err=True)
             raise typer.Exit(1)
-        except KeyboardInterrupt:
-            typer.secho("interrupted: earlier outputs were left as they were", fg=typer.colors.YELLOW, err=True)
-            raise typer.Exit(130)
-        except Exception as e:  # Ctrl-C inside a native import (Open3D) surfaces as ImportError
+        except (KeyboardInterrupt, Exception) as e:  # Ctrl-C inside a native import surfaces as ImportError
             if not _caused_by_interrupt(e):
                 raise
             typer.secho("interrupted: earlier outputs were left as they were", fg=typer.colors.YELLOW, err=True)

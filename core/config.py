@@ -134,12 +134,18 @@ def load_config(cls, path: Path | None = None, **overrides):
     return checked_config(cls, values, str(path) if path is not None else f"{cls.__name__} settings")
 
 
+def _where(source: str, key: str) -> str:
+    """The field ``key`` of ``source``: "file.json [key]", or "file.pt [config.key]" where the
+    source already names a part of its file."""
+    return f"{source[:-1]}.{key}]" if source.endswith("]") else f"{source} [{key}]"
+
+
 def checked_config(cls, values: dict, source: str):
     """``cls(**values)`` after checking every value against its field (see the module docstring)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(fields))
+    unknown = sorted(str(k) for k in values if k not in fields)
     if unknown:
-        raise ToolkitError(f"{source}: unknown setting(s) {unknown}; valid: {sorted(fields)}")
+        raise ToolkitError(f"{_where(source, unknown[0])}: unknown setting(s) {unknown}; valid: {sorted(fields)}")
     hints = typing.get_type_hints(cls, include_extras=True)
     checked = {}
     for k, v in values.items():
@@ -149,8 +155,7 @@ def checked_config(cls, values: dict, source: str):
         try:
             checked[k] = _check_value(hints.get(k, object), default, v)
         except _Bad as e:
-            where = f"{source[:-1]}.{k}]" if source.endswith("]") else f"{source} [{k}]"
-            raise ToolkitError(f"{where}: {e} (default: {default!r})") from None
+            raise ToolkitError(f"{_where(source, k)}: {e} (default: {default!r})") from None
     stages = {k: (checked[k] if k in checked else getattr(cls, k, None)) for k in fields
               if PER_STAGE in _split(hints.get(k, object))[2]}
     lengths = {k: len(v) for k, v in stages.items() if isinstance(v, tuple)}

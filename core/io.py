@@ -172,6 +172,15 @@ def write_with_temp(path, writer, verify=None) -> None:
         _unlink_quiet(tmp)
 
 
+def _no_constant(name):
+    raise ValueError(f"{name} is not valid JSON (write a number or null)")
+
+
+def loads_strict(text: str):
+    """``json.loads`` that refuses NaN and Infinity (ValueError): no file of the contract holds them."""
+    return json.loads(text, parse_constant=_no_constant)
+
+
 def read_json(path, what: str = "file"):
     """Read JSON, turning a missing or corrupt file into a ``ToolkitError`` naming it. NaN and
     Infinity (Python's json extension) are refused: no file of the contract holds them."""
@@ -181,11 +190,8 @@ def read_json(path, what: str = "file"):
     if not path.is_file():
         raise ToolkitError(f"{path}: {what} not found")
 
-    def no_constant(name):
-        raise ValueError(f"{name} is not valid JSON (write a number or null)")
-
     try:
-        return json.loads(path.read_text(), parse_constant=no_constant)
+        return loads_strict(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
         raise ToolkitError(f"{path}: not valid JSON ({e}); fix or delete the file and re-run") from None
 
@@ -212,7 +218,6 @@ class StagedOutputs:
         self.outputs = list(outputs)
         self.keep_missing = keep_missing
         self.dir = self.root / f"{STAGING_PREFIX}{name}"
-        self.committed = False
 
     def __enter__(self) -> "StagedOutputs":
         recover_staging(self.root)
@@ -244,7 +249,6 @@ class StagedOutputs:
             _roll_back(self.root, self.dir)
             raise
         write_bytes_atomic(self.dir / "committed", b"")
-        self.committed = True
 
     def __exit__(self, exc_type, exc, tb) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -8,6 +8,7 @@ command, start time) so a second writer can say who it is waiting for. Re-entran
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import os
 import sys
@@ -18,7 +19,7 @@ from pathlib import Path
 from .errors import ToolkitError
 
 LOCK_NAME = ".lock"
-_held: dict[str, list] = {}  # resolved session path -> [fd, depth]
+_held: dict[str, int] = {}  # resolved session path -> how many nested holds this process has
 WAIT_DEFAULT = False  # the CLI's --wait: wait for the holder instead of stopping
 
 
@@ -49,11 +50,11 @@ def session_lock(root, command: str | None = None, wait: bool | None = None):
     wait = WAIT_DEFAULT if wait is None else wait
     key = str(root.resolve())
     if key in _held:
-        _held[key][1] += 1
+        _held[key] += 1
         try:
             yield
         finally:
-            _held[key][1] -= 1
+            _held[key] -= 1
         return
     if not root.is_dir():
         raise ToolkitError(f"{root}: session folder not found (run `capture` first or check the path)")
@@ -71,7 +72,7 @@ def session_lock(root, command: str | None = None, wait: bool | None = None):
                 "since": time.strftime("%Y-%m-%d %H:%M:%S")}
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(info).encode(), 0)
-        _held[key] = [fd, 1]
+        _held[key] = 1
         try:
             yield
         finally:
@@ -83,3 +84,12 @@ def session_lock(root, command: str | None = None, wait: bool | None = None):
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)
+
+
+def writes_session(fn):
+    """Decorator for a stage's ``run(session_dir, ...)``: the whole call holds ``session_dir``'s lock."""
+    @functools.wraps(fn)
+    def locked(session_dir, *args, **kwargs):
+        with session_lock(session_dir):
+            return fn(session_dir, *args, **kwargs)
+    return locked

@@ -16,7 +16,7 @@ from core.errors import ToolkitError
 from core.formats import (Session, check_against_labels, load_labels, mask_path, part_size_m, read_mask,
                           read_predictions, write_predictions)
 from core.io import StagedOutputs, write_json_atomic, write_text_atomic
-from core.lock import session_lock
+from core.lock import writes_session
 
 from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
 from .segment import part_points_from_mask, sample_points
@@ -131,6 +131,10 @@ def _check_out_dir(out: Path, option: str | None) -> None:
             break
 
 
+EVAL_OUTPUTS = ("predictions.json", "scores.json", "report.html")
+
+
+@writes_session
 def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=None, out_dir=None,
         progress=None) -> dict:
     """Score the bundled model (or ``checkpoint``), or the ``predictions`` file, against the labels.
@@ -138,14 +142,6 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     Writes OUT/scores.json, OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and, for a model,
     OUT/predictions.json. Every input is checked before anything is written; the outputs are staged
     and swapped in together, under the session lock. Returns the scores."""
-    with session_lock(session_dir):
-        return _run_locked(session_dir, cfg, checkpoint, predictions, out_dir, progress)
-
-
-EVAL_OUTPUTS = ("predictions.json", "scores.json", "report.html")
-
-
-def _run_locked(session_dir, cfg, checkpoint, predictions, out_dir, progress) -> dict:
     from .report import build_report_html
 
     session = Session.load(session_dir)

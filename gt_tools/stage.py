@@ -9,10 +9,10 @@ import numpy as np
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.formats import (Session, check_name, frame_positions, load_mesh, load_object, load_parts, load_trajectory,
-                          rel_or_abs, resolve, unfused_indices)
+                          rel_or_abs, resolve, tracking_flags, unfused_indices)
 from core.gapart import get_class
 from core.io import StagedOutputs, read_json, write_json_atomic, write_png_atomic
-from core.lock import session_lock
+from core.lock import writes_session
 from core.se3 import inv_T, transform_points
 
 from . import labels as L
@@ -23,14 +23,10 @@ PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (o
               "docs/gt.md) and re-run with --picks PICKS.json")
 
 
+@writes_session
 def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg: ObjectConfig = ObjectConfig(),
                progress=None) -> dict:
     """Register the reference mesh in the reconstruction: writes gt/object.json and returns it."""
-    with session_lock(session_dir):
-        return _run_object(session_dir, reference, picks_path, cfg, progress)
-
-
-def _run_object(session_dir, reference, picks_path, cfg, progress) -> dict:
     t0 = time.perf_counter()
     s = Session.load(session_dir)
     traj = load_trajectory(s)
@@ -105,15 +101,11 @@ def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
     return best
 
 
+@writes_session
 def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = None, link: str | None = None,
              mesh_path: Path | None = None, picks_path: Path | None = None, extract: Path | None = None,
              hints=None, cfg: PartConfig = PartConfig()) -> dict:
     """Define one part: writes gt/parts/NAME.json and returns it."""
-    with session_lock(session_dir):
-        return _run_part(session_dir, name, cls_name, gapartnet, link, mesh_path, picks_path, extract, hints, cfg)
-
-
-def _run_part(session_dir, name, cls_name, gapartnet, link, mesh_path, picks_path, extract, hints, cfg) -> dict:
     check_name(name)
     cls = get_class(cls_name)
     ways = sum(x is not None for x in (gapartnet, mesh_path, extract))
@@ -194,34 +186,23 @@ def _part_faces(part: dict, ref_mesh, root, cfg: LabelConfig) -> np.ndarray:
 LABEL_OUTPUTS = ("gt/labels", "gt/masks", "gt/bop")
 
 
-def tracking_reasons(traj_doc: dict) -> tuple[dict, list]:
-    """From trajectory.json: {frame index: why its pose is doubtful} for re-localised frames, and
-    the session-wide reasons when recon judged the tracking poor (every label is then flagged)."""
-    tracking = (traj_doc.get("summary") or {}).get("tracking") or {}
-    per_frame = {int(i): "recon re-localised this frame: its camera pose may be wrong"
-                 for i in tracking.get("relocalised_frames", [])}
-    poor = [f"recon's tracking was poor: {r}" for r in tracking.get("reasons", [])] \
-        if tracking.get("verdict") == "poor" else []
-    return per_frame, poor
-
-
+@writes_session
 def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> dict:
     """Labels of every part in every frame: gt/labels/NAME.json, gt/masks/NAME/*.png, gt/bop/.
 
     Holds the session lock; the three folders are staged and swapped in together, so they always
     hold one run's labels, of exactly the parts in gt/parts/ (a deleted part's labels go too)."""
-    with session_lock(session_dir):
-        s = Session.load(session_dir)
-        with StagedOutputs(s.root, "labels", list(LABEL_OUTPUTS)) as staged:
-            out = _run_labels(s, cfg, progress, staged)
-            staged.commit()
-        return out
+    s = Session.load(session_dir)
+    with StagedOutputs(s.root, "labels", list(LABEL_OUTPUTS)) as staged:
+        out = _run_labels(s, cfg, progress, staged)
+        staged.commit()
+    return out
 
 
 def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -> dict:
     t0 = time.perf_counter()
     traj = load_trajectory(s)
-    doubtful, poor = tracking_reasons(read_json(s.recon_dir / "trajectory.json", "trajectory"))
+    doubtful, poor = tracking_flags(s)
     obj = load_object(s)
     part_list = load_parts(s)
     ref_mesh = load_mesh(resolve(obj["reference_mesh"], s.root), "reference mesh")

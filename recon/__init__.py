@@ -11,7 +11,7 @@ import numpy as np
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.io import StagedOutputs, write_json_atomic, write_with_temp
-from core.lock import session_lock
+from core.lock import writes_session
 from core.se3 import inv_T
 from core.formats import Session
 
@@ -152,6 +152,7 @@ def tracking_quality(s: Session, tracks, poses, cfg: ReconConfig) -> dict:
 RECON_OUTPUTS = ("recon/trajectory.json", "recon/mesh.ply", "recon/last_failure")
 
 
+@writes_session
 def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
     """Reconstruct ``session_dir``: writes recon/trajectory.json and recon/mesh.ply together.
 
@@ -161,14 +162,9 @@ def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
     exactly as they were. Raises ToolkitError for a session without frames, unreadable images, or
     when fewer than half the frames can be tracked; that run's per-frame reasons are written to
     recon/last_failure/trajectory.json (removed by the next successful run)."""
-    cfg = cfg or ReconConfig()
-    with session_lock(session_dir):
-        return _run_locked(session_dir, cfg, progress)
-
-
-def _run_locked(session_dir, cfg: ReconConfig, progress) -> dict:
     import open3d as o3d
 
+    cfg = cfg or ReconConfig()
     s = Session.load(session_dir)
     if len(s) == 0:
         raise ToolkitError(f"{s.json_path}: the session has no frames; capture some first")

@@ -5,7 +5,6 @@
 """
 from __future__ import annotations
 
-import dataclasses
 import io
 import re
 import warnings
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from core.config import load_config
+from core.config import checked_config, load_config
 from core.errors import ToolkitError
 from core.io import write_bytes_atomic
 
@@ -83,19 +82,12 @@ def read_checkpoint(path) -> dict:
 
 def saved_config(config: dict, path=None) -> SafagConfig:
     """A SafagConfig saved as JSON-like dict (a checkpoint's "config", a run's config.json "model");
-    switches it predates (NEWER_SWITCHES) are off. An unknown key is a ToolkitError naming ``path``
-    (the file it came from) and the key."""
-    where = f"{path} [config" if path is not None else "SafagConfig [config"
+    switches it predates (NEWER_SWITCHES) are off. Every key and value is checked as a config file's
+    (core.config.checked_config): a problem is a ToolkitError naming ``path`` and the key."""
+    source = f"{path} [config]" if path is not None else "SafagConfig [config]"
     if not isinstance(config, dict):
-        raise ToolkitError(f"{where}]: must be a dict of SafagConfig settings, got {type(config).__name__}")
-    names = [f.name for f in dataclasses.fields(SafagConfig)]
-    unknown = sorted(str(k) for k in config if k not in names)
-    if unknown:
-        raise ToolkitError(f"{where}.{unknown[0]}]: unknown setting{'s ' + str(unknown) if len(unknown) > 1 else ''} "
-                           f"(this toolkit's SafagConfig has {', '.join(names)}; the checkpoint was written by "
-                           f"another version of the model or edited by hand)")
-    return SafagConfig(**{**{k: False for k in NEWER_SWITCHES},
-                          **{k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}})
+        raise ToolkitError(f"{source}: must be a dict of SafagConfig settings, got {type(config).__name__}")
+    return checked_config(SafagConfig, {**{k: False for k in NEWER_SWITCHES}, **config}, source)
 
 
 def float_state_dict(obj: dict) -> dict:

@@ -4,7 +4,7 @@ frames and units are documented in docs/).
 | file | read | written |
 |---|---|---|
 | session.json, color/, depth/ | ``Session.load``, ``Session.read_depth_m``, ``read_color`` | ``SessionWriter``, ``open_writer``, ``staged_output`` |
-| recon/trajectory.json | ``load_trajectory``, ``unfused_indices`` | recon (``core.io`` writers) |
+| recon/trajectory.json | ``load_trajectory``, ``unfused_indices``, ``tracking_flags`` | recon (``core.io`` writers) |
 | gt/object.json | ``load_object`` | gt object |
 | gt/parts/NAME.json | ``load_parts`` | gt part |
 | gt/labels/NAME.json, gt/masks/NAME/ | ``load_labels``, ``mask_path``, ``read_mask`` | gt labels |
@@ -15,7 +15,7 @@ Every reader validates what it returns and raises a ToolkitError (or SessionErro
 and the field; no other module parses these files.
 """
 from .gt import (check_name, frame_positions, load_labels, load_mesh, load_object, load_parts, load_trajectory,
-                 mask_path, part_size_m, read_mask, rel_or_abs, resolve, unfused_indices)
+                 mask_path, part_size_m, read_mask, rel_or_abs, resolve, tracking_flags, unfused_indices)
 from .predictions import check_against_labels, predictions_doc, read_predictions, write_predictions
 from .session import (FORMAT, VERSION, Session, SessionWriter, finish, new_session_data, open_writer,
                       staged_output)
@@ -23,4 +23,4 @@ from .session import (FORMAT, VERSION, Session, SessionWriter, finish, new_sessi
 __all__ = ["FORMAT", "VERSION", "Session", "SessionWriter", "check_against_labels", "check_name", "finish",
            "frame_positions", "load_labels", "load_mesh", "load_object", "load_parts", "load_trajectory", "mask_path",
            "new_session_data", "open_writer", "part_size_m", "predictions_doc", "read_mask", "read_predictions",
-           "rel_or_abs", "resolve", "staged_output", "unfused_indices", "write_predictions"]
+           "rel_or_abs", "resolve", "staged_output", "tracking_flags", "unfused_indices", "write_predictions"]

@@ -53,6 +53,19 @@ def unfused_indices(session) -> set[int]:
     return {int(f["index"]) for f in d["frames"] if f.get("used_for_fusion") is False}
 
 
+def tracking_flags(session) -> tuple[dict, list]:
+    """From recon/trajectory.json's ``summary.tracking``: {frame index: why its pose is doubtful}
+    for re-localised frames, and the session-wide reasons when recon judged the tracking poor
+    (every label is then flagged). A trajectory older than the record gives neither."""
+    d = read_json(session.recon_dir / "trajectory.json", "trajectory")
+    tracking = ((d.get("summary") or {}) if isinstance(d, dict) else {}).get("tracking") or {}
+    per_frame = {int(i): "recon re-localised this frame: its camera pose may be wrong"
+                 for i in tracking.get("relocalised_frames", [])}
+    poor = [f"recon's tracking was poor: {r}" for r in tracking.get("reasons", [])] \
+        if tracking.get("verdict") == "poor" else []
+    return per_frame, poor
+
+
 def frame_positions(session) -> dict[int, int]:
     """Frame index -> position in session.json's frames list."""
     return {int(f["index"]): i for i, f in enumerate(session.frames)}

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..camera import PinholeCamera
 from ..errors import SessionError, ToolkitError
-from ..io import is_finite_number, write_json_atomic, write_png_atomic
+from ..io import is_finite_number, loads_strict, write_json_atomic, write_png_atomic
 from ..se3 import rigidity_problem
 
 FORMAT = "gapart-session"
@@ -53,10 +53,6 @@ def _check_T(path, field: str, value) -> np.ndarray:
     if problem:
         raise SessionError(path, field, f"not a rigid transform: {problem}")
     return T
-
-
-def _no_constant(name):
-    raise ValueError(f"{name} is not a JSON number")
 
 
 class Session:
@@ -94,7 +90,7 @@ class Session:
         if not path.is_file():
             raise SessionError(path, None, "not found", "this folder is not a session; run `capture` into it")
         try:
-            data = json.loads(path.read_text(), parse_constant=_no_constant)
+            data = loads_strict(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
             raise SessionError(path, None, f"not valid JSON ({e})") from None
         s = cls(root, data)
