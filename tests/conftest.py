@@ -1,3 +1,6 @@
+import resource
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -35,3 +38,14 @@ def _one_torch_thread_for_safag(request):
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def run_cli(*args, fsize_limit: int | None = None, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
+    """Run `python cli.py ARGS` in its own process (so a traceback would show in its output);
+    ``fsize_limit`` caps the size of any file it writes (RLIMIT_FSIZE: writes past it fail with
+    EFBIG, as on a full disk; Python ignores SIGXFSZ)."""
+    def limit():
+        if fsize_limit is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize_limit, fsize_limit))
+    return subprocess.run([sys.executable, "cli.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=limit, **popen)

@@ -4,24 +4,17 @@ Also the score table's columns, which must never run together."""
 import json
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import run_cli as cli
 from core.io import write_json_atomic
 from eval_scene import make_session as make_eval_session
 from eval_scene import write_predictions_file
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_TOTE = REPO.parent / "shared" / "data" / "realsense_tote"
-
-
-def cli(*args):
-    return subprocess.run([sys.executable, "cli.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
 
 
 def cli_in_process(*args):
@@ -248,13 +241,12 @@ def test_pick_pixel_outside_the_image(gt_sess, tmp_path):
 # ---- capture import tsdf-fusion: a NaN in the intrinsics ----------------------------------------------------
 
 @pytest.mark.parametrize("name", ["intrinsics.K.txt", "camera-intrinsics.txt"])
-def test_nan_in_intrinsics(tmp_path, name):
-    assert SHARED_TOTE.is_dir(), f"shared data not found at {SHARED_TOTE}"
+def test_nan_in_intrinsics(tote, tmp_path, name):
     src = tmp_path / "tote"
     src.mkdir()
     for kind in ("color.png", "depth.png", "pose.txt"):
-        shutil.copy(SHARED_TOTE / f"frame-000015.{kind}", src)
-    K = np.loadtxt(SHARED_TOTE / "intrinsics.K.txt")
+        shutil.copy(tote / f"frame-000015.{kind}", src)
+    K = np.loadtxt(tote / "intrinsics.K.txt")
     K[1, 2] = np.nan
     np.savetxt(src / name, K)
     out = tmp_path / "s"

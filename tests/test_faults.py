@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import resource
 import shutil
 import signal
 import subprocess
@@ -21,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import run_cli as cli
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = 30
@@ -48,16 +49,6 @@ def session(valid, tmp_path) -> Path:
 def hashes(root: Path) -> dict:
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file()}
-
-
-def cli(*args, fsize_limit: int | None = None, timeout: float = 300, **popen):
-    """Run `python cli.py ARGS` in its own process; ``fsize_limit`` caps the size of any file it writes
-    (RLIMIT_FSIZE: writes past it fail with EFBIG, as on a full disk; Python ignores SIGXFSZ)."""
-    def limit():
-        if fsize_limit is not None:
-            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize_limit, fsize_limit))
-    return subprocess.run([sys.executable, "cli.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=limit, **popen)
 
 
 def start(*args) -> subprocess.Popen:
