@@ -507,8 +507,8 @@ def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpo
                     data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Its training set (.npz)."),
                     probe_data: Optional[Path] = typer.Option(None, help="Extra doors for the probe (default: probe_doors.npz beside --data, if there)."),
                     out: Optional[Path] = typer.Option(None, help="Write the calibrated checkpoint here instead.")):
-    """Fit the post-steps' hinge-side probe (safag/post.py) on the training set's doors and the probe
-    set's; `train` does this itself."""
+    """Give a checkpoint the refiner's default settings and fit its hinge-side probe (safag/refine)
+    on the training set's doors and the probe set's; `train` does this itself."""
     from safag import train
 
     probe = train.calibrate(checkpoint, data, out, probe_data)
@@ -538,6 +538,14 @@ def _tqdm_progress(iterable, desc: str, total: int):
 
 
 def _print_scores(scores: dict) -> None:
+    methods = scores.get("methods", [])
+    if len(methods) > 1:
+        w = max(len(m["name"]) for m in methods)
+        typer.echo(f"{'method':<{w}} {'Re deg':>9} {'Te cm':>9} {'10d10cm':>8}   (mean over classes)")
+        for m in methods:
+            c = m["summary"]["mean_over_classes"]
+            if "rot_err_deg" in c:
+                typer.echo(f"{m['name']:<{w}} {c['rot_err_deg']:>9.2f} {c['trans_err_cm']:>9.2f} {100 * c['acc_10deg10cm']:>8.1f}")
     s = scores["summary"]
     typer.echo(f"{scores['method']}: {s['overall'].get('n', 0)} part-frames scored, "
                f"{s['overall'].get('n_missing', 0)} without a prediction (counted as misses; "
@@ -558,18 +566,19 @@ def _print_scores(scores: dict) -> None:
 @user_errors
 def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/labels/"),
              checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
-             predictions: Optional[Path] = typer.Option(None, help="Score this predictions JSON (docs/eval.md) instead of the model"),
+             predictions: Optional[list[Path]] = typer.Option(None, help="Score this predictions JSON (docs/eval.md); repeat for several methods"),
+             model: Optional[bool] = typer.Option(None, "--model/--no-model", help="Score SAFAG and SAFAG + refiner too (default: only without --predictions)"),
              out: Optional[Path] = typer.Option(None, help="Output folder (default: SESSION/eval)"),
              config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings"),
              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Segment every labelled part, run SAFAG (or read --predictions), score against the labels,
-    write scores.json and report.html."""
+    """Score named methods side by side against the labels: SAFAG and SAFAG + refiner on the oracle
+    segmentation, and/or --predictions files; write scores.json and report.html."""
     _wait_for_lock(wait)
     import eval as evaluation
 
     cfg = _load_config(evaluation.EvalConfig, config)
-    scores = evaluation.run(session, cfg, checkpoint=checkpoint, predictions=predictions, out_dir=out,
-                            progress=_tqdm_progress)
+    scores = evaluation.run(session, cfg, checkpoint=checkpoint, predictions=predictions or (), model=model,
+                            out_dir=out, progress=_tqdm_progress)
     _print_scores(scores)
     typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
 

@@ -111,16 +111,30 @@ def view_angle_split(results: list[dict], labels: dict) -> dict:
     return out
 
 
-def scene_rules_effect(results: list[dict]) -> dict | None:
-    """The classes the eval stage's scene rules touch, scored with and without them, over the sessions
-    where a rule acted; and how often each rule decided."""
+def methods_side_by_side(results: list[dict]) -> dict:
+    """{method: the mean over classes pooled over the sessions, + "n" part-frames}, in eval's order."""
     from eval.scoring import summarize_scores
-    from safag.scene import DOOR_CLASS, HANDLE_CLASSES, HOST_CLASSES
+
+    names = list(results[0].get("methods", {})) if results else []
+    out = {}
+    for n in names:
+        rows = [{**x, "part": f"{r['tag']}/{x['part']}"} for r in results for x in r["methods"][n]["frames"]]
+        miss = [{**x, "part": f"{r['tag']}/{x['part']}"} for r in results for x in r["methods"][n]["missing"]]
+        s = summarize_scores(rows, miss)
+        out[n] = {**s["mean_over_classes"], "n": s["overall"].get("n", 0)}
+    return out
+
+
+def scene_rules_effect(results: list[dict]) -> dict | None:
+    """The classes the refiner's scene rules touch, scored with and without them, over the sessions
+    where one acted; and how often each decided."""
+    from core.gapart import CLASSES
+    from eval.scoring import summarize_scores
 
     runs = [r for r in results if r.get("no_scene_rules")]
     if not runs:
         return None
-    classes = (*HOST_CLASSES, *HANDLE_CLASSES)
+    classes = [c.name for c in CLASSES if set(c.refine) & set(SCENE_RULES)]
 
     def tagged(r, rows):
         return [{**x, "part": f"{r['tag']}/{x['part']}"} for x in rows if x["class"] in classes]
@@ -130,64 +144,95 @@ def scene_rules_effect(results: list[dict]) -> dict | None:
         s = summarize_scores([x for r in runs for x in tagged(r, r[key]["frames"])],
                              [x for r in runs for x in tagged(r, r[key]["missing"])])
         out[name] = {c: v for c, v in s["per_class"].items() if v.get("n")}
-    door = [d for r in runs for d in r["no_scene_rules"]["handle_rule"]]
-    mount = [d for r in runs for d in r["no_scene_rules"]["mount_rule"]]
+    records = [d for r in runs for d in r["no_scene_rules"]["records"]]
+    door = [d for d in records if d["side"] == "handle"]
+    mount = [d for d in records if d["front_axis"] == "mount"]
     out.update(sessions=[r["tag"] for r in runs], door_decided=len(door), door_turned=sum(d["turned"] for d in door),
-               handles_on_front=len(mount), drawers_set=sum(d["drawer_set"] for d in mount),
-               n_doors=out["without"].get(DOOR_CLASS, {}).get("n", 0))
+               handles_on_front=sum(d["class"] != "slider_drawer" for d in mount), drawers_set=sum(d["class"] == "slider_drawer" for d in mount),
+               n_doors=out["without"].get("hinge_door", {}).get("n", 0))
     return out
 
 
-MOUNT_GRID = {"radius_m": (0.05, 0.07, 0.08, 0.10, 0.12), "min_points": (20, 40)}  # fewer than 20 points: too few for a plane
+MOUNT_GRID = {"mount_radius_m": (0.05, 0.07, 0.08, 0.10, 0.12), "mount_min_points": (20, 40)}  # < 20: too few for a plane
 
 
 def mount_grid(sessions: list[Path]) -> tuple[str, dict]:
-    """The handle mount rule (safag.scene.MountRule) over MOUNT_GRID on ``sessions`` (the model's poses
-    without the scene rules first): the mean of the rotation errors of the classes it sets, each class once."""
+    """The shipped refiner (safag/refine) over MOUNT_GRID on ``sessions``, and with the mount rules
+    ("mounted", "handle_front") off: the mean of the rotation errors of the classes they set, each
+    class once."""
     from dataclasses import replace
 
     import eval as evaluation
     from core.formats import Session
+    from core.gapart import CLASSES
     from eval.scoring import score_frames
-    from safag.predictor import apply_mount_rule, predict_items
-    from safag.scene import DRAWER_CLASS, HANDLE_CLASSES, MountRule
+    from safag.predictor import load_predictor, network_predictions, refine_predictions
+    from safag.refine.config import rules_override
 
-    classes = (DRAWER_CLASS, *HANDLE_CLASSES)
+    classes = [c.name for c in CLASSES if set(c.refine) & {"mounted", "handle_front"}]
     cfg = evaluation.EvalConfig()
+    model = load_predictor()
     runs = []
     for d in sessions:
         print(f"[bench_eval] mount grid: the model on {d.name}", flush=True)
         s = Session.load(d)
         labels = formats.load_labels(s)
         items, _ = evaluation.oracle_segmentation(s, labels, cfg)
-        runs.append((labels, items, predict_items(items, None, cfg.model_subsets, cfg.batch_size)))
+        runs.append((labels, items, network_predictions(model, items, cfg.batch_size)))
 
-    def score(rule):
+    def score(refine_cfg):
         err: dict = {c: [] for c in classes}
         for labels, items, preds in runs:
-            new = apply_mount_rule(items, preds, rule)[0] if rule else preds
-            for r in score_frames(labels, new)[0]:
+            for r in score_frames(labels, refine_predictions(items, preds, refine_cfg, model.hinge_probe)[0])[0]:
                 if r["class"] in classes:
                     err[r["class"]].append(r["rot_err_deg"])
         per = {c: float(np.mean(v)) for c, v in err.items() if v}
         return {**per, "mean": float(np.mean(list(per.values())))}
 
-    rows = [{"rule": "off", **score(None)}]
-    for rad in MOUNT_GRID["radius_m"]:
-        for mp in MOUNT_GRID["min_points"]:
-            rows.append({"radius_m": rad, "min_points": mp, **score(replace(MountRule(), radius_m=rad, min_points=mp))})
+    base = model.refine_cfg
+    off = {c: r - {"mounted", "handle_front"} for c, r in base.rule_table().items()}
+    rows = [{"rule": "off", **score(replace(base, rules=rules_override(off)))}]
+    for rad in MOUNT_GRID["mount_radius_m"]:
+        for mp in MOUNT_GRID["mount_min_points"]:
+            rows.append({"mount_radius_m": rad, "mount_min_points": mp,
+                         **score(replace(base, mount_radius_m=rad, mount_min_points=mp))})
     best = min(rows[1:], key=lambda r: r["mean"])
-    default = MountRule()
-    md = [f"The handle mount rule (safag/scene.py) on {len(sessions)} dev scans ({', '.join(d.name for d in sessions)}; "
-          "not the benchmark's seeds): the mean rotation error vs labels of each class it sets (deg), by the radius of the "
-          "host points around the handle and the fewest of them. Lowest mean: radius "
-          f"{best['radius_m']:g} m, {best['min_points']} points; MountRule's defaults: {default.radius_m:g} m, {default.min_points}.", "",
+    md = [f"The refiner's mount rules (safag/refine, \"mounted\" and \"handle_front\") on {len(sessions)} dev scans "
+          f"({', '.join(d.name for d in sessions)}; not the benchmark's seeds): the mean rotation error vs labels of each "
+          "class they set (deg; the shipped refiner, everything else as bundled), by the radius of the host points "
+          f"around the handle and the fewest of them. Lowest mean: radius {best['mount_radius_m']:g} m, "
+          f"{best['mount_min_points']} points; the bundled settings: {base.mount_radius_m:g} m, {base.mount_min_points}.", "",
           "| radius (m) | min points | " + " | ".join(classes) + " | mean |", "|---" * (len(classes) + 3) + "|"]
     for r in rows:
-        head = "| off | |" if "rule" in r else f"| {r['radius_m']:g} | {r['min_points']} |"
+        head = "| off | |" if "rule" in r else f"| {r['mount_radius_m']:g} | {r['mount_min_points']} |"
         mark = " **lowest**" if r is best else ""
         md.append(head + " " + " | ".join(f"{r.get(c, float('nan')):.2f}" for c in classes) + f" | {r['mean']:.2f}{mark} |")
     return "\n".join(md), {"sessions": [d.name for d in sessions], "rows": rows, "lowest": best}
+
+
+SCENE_RULES = ("mounted", "handle_front", "handle_side")
+
+
+def without_scene_rules(session_dir: Path, scores: dict) -> dict:
+    """The session's network poses (eval/predictions_network.json) refined by the shipped refiner
+    with the scene rules left out of every class: {"frames", "missing"} vs the labels."""
+    from dataclasses import replace
+
+    import eval as evaluation
+    from core.formats import Session
+    from eval.scoring import score_frames
+    from safag.predictor import load_predictor, refine_predictions
+    from safag.refine.config import rules_override
+
+    s = Session.load(session_dir)
+    labels = formats.load_labels(s)
+    items, _ = evaluation.oracle_segmentation(s, labels, evaluation.EvalConfig(**scores["config"]))
+    net = formats.read_predictions(session_dir / "eval" / "predictions_network.json")[1]
+    model = load_predictor()
+    table = {c: r - set(SCENE_RULES) for c, r in model.refine_cfg.rule_table().items()}
+    refined, _ = refine_predictions(items, net, replace(model.refine_cfg, rules=rules_override(table)), model.hinge_probe)
+    rows, missing = score_frames(labels, refined)
+    return {"frames": rows, "missing": missing}
 
 
 def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, checkpoint=None) -> dict:
@@ -210,14 +255,11 @@ def one_session(work: Path, scene: str, seed: int, frames: int, scale: float, ch
         preds = formats.read_predictions(work / tag / "eval" / "predictions.json")[1]
         vt["missing"] = score_frames(tl, preds)[1]
     no_rules = None
-    if res["scores"].get("handle_rule") or res["scores"].get("mount_rule"):  # a rule acted: the same eval without
-        import eval as evaluation
-
-        sc = evaluation.run(work / tag, evaluation.EvalConfig(handle_rule=False, mount_rule=False), checkpoint=checkpoint,
-                            out_dir=work / tag / "eval_no_scene_rules")
-        no_rules = {"frames": sc["frames"], "missing": sc["missing"], "handle_rule": res["scores"].get("handle_rule", []),
-                    "mount_rule": res["scores"].get("mount_rule", [])}
-    return {"no_scene_rules": no_rules, "tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
+    records = (res["scores"].get("refiner") or {}).get("records", [])
+    if any(r["front_axis"] == "mount" or r["side"] == "handle" for r in records):  # a scene rule acted: the refiner without
+        no_rules = {**without_scene_rules(work / tag, res["scores"]), "records": records}
+    methods = {m["name"]: {"frames": m["frames"], "missing": m["missing"]} for m in res["scores"]["methods"]}
+    return {"no_scene_rules": no_rules, "methods": methods, "tag": tag, "scene": scene, "seed": seed, "time_s": time.perf_counter() - t0,
             "stages": [{k: v for k, v in st.items() if k != "result"} for st in res["stages"]],
             "label_errors": {k: v for k, v in (res["label_errors"] or {}).items() if k != "frames"},
             "scores": {"frames": res["scores"]["frames"], "missing": res["scores"]["missing"],
@@ -327,9 +369,16 @@ def main():
            "|---|---|---|---|---|"]
     md += [f"| {c} | {v['median_view_deg']:.0f} | {v['n_front']} / {v['n_oblique']} | {_deg(v['rot_err_front_deg'])} | "
            f"{_deg(v['rot_err_oblique_deg'])} |" for c, v in views.items()]
+    methods = methods_side_by_side(ok)
+    if methods:
+        md += ["", "Every method eval scores, side by side (one run, the same labels and oracle segmentation; pooled over "
+               "the sessions, vs labels; mean over classes):", "",
+               "| method | part-frames | Re (deg) | Te (cm) | 5deg5cm | 10deg10cm |", "|---|---|---|---|---|---|"]
+        md += [f"| {n} | {v['n']} | {v['rot_err_deg']:.2f} | {v['trans_err_cm']:.2f} | {100 * v['acc_5deg5cm']:.1f}% | "
+               f"{100 * v['acc_10deg10cm']:.1f}% |" for n, v in methods.items()]
     rule = scene_rules_effect(ok)
     if rule:
-        md += ["", "The eval stage's scene rules (docs/eval.md), over the sessions where one acted "
+        md += ["", "The refiner's scene rules (docs/model.md), over the sessions where one acted "
                f"({', '.join(rule['sessions'])}): {rule['handles_on_front']} handle part-frames were found on their "
                f"host's front (the handle mount rule), which also set {rule['drawers_set']} drawer part-frames; the door "
                f"handle rule set the hinge side in {rule['door_decided']} of {rule['n_doors']} door part-frames and "
@@ -374,7 +423,7 @@ def main():
             md.append(f"| **total** | **{demo['total_s']:.1f}** |")
     md += ["", f"Benchmark run time {time.perf_counter() - t_all:.0f} s, peak memory {peak_rss_mb():.0f} MB."]
     data = {"frames": frames, "scale": scale, "seeds": seeds, "scene_rules": rule, "by_view_angle": views,
-            "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth", "no_scene_rules")}
+            "sessions": [{k: v for k, v in r.items() if k not in ("scores", "scores_vs_truth", "no_scene_rules", "methods")}
                                                           for r in results],
             "pooled_vs_labels": {k: v for k, v in lab.items() if k != "per_part"},
             "pooled_vs_truth": {k: v for k, v in tru.items() if k != "per_part"}, "scorer_check": check, "demo": demo}

@@ -44,7 +44,6 @@ def _subset(data: dict, per_class: int) -> dict:
 
 
 def main_tables(per_class: int, seconds: float) -> tuple:
-    from dataclasses import replace
 
     import numpy as np
 
@@ -61,7 +60,7 @@ def main_tables(per_class: int, seconds: float) -> tuple:
         T, axis = evaluate.predict_dataset(model, data)
         res = evaluate.score(T, data, axis)
         net = evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)
-        ens = evaluate.score(evaluate.predict_dataset(model, data, post=False, subsets=model.post_cfg.subsets)[0], data)
+        ens = evaluate.score(evaluate.predict_dataset(model, data, post=False, subsets=model.subsets)[0], data)
         base = evaluate.score(evaluate.baseline_dataset(data), data)
         out[split] = {"safag": res, "safag_network_only": net, "safag_ensemble_only": ens, "obb_baseline": base,
                       "predict_s": time.perf_counter() - t0}
@@ -72,9 +71,9 @@ def main_tables(per_class: int, seconds: float) -> tuple:
         md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes"
                   + (f" ({', '.join(losers)} not)." if losers else "."))
         md.append(f"**Rotation error (deg), {split}: the network alone (one draw of {model.cfg.n_points} points), with the "
-                  f"{model.post_cfg.subsets}-draw ensemble (safag/ensemble.py), then with the post-steps (safag/post.py): "
+                  f"{model.subsets}-draw ensemble (safag/ensemble.py), then with the refiner (safag/refine): "
                   "the bundled model; and the baseline**\n\n"
-                  "| class | network | + ensemble | + post-steps | OBB | margin over OBB |\n|---|---|---|---|---|---|\n"
+                  "| class | network | + ensemble | + refiner | OBB | margin over OBB |\n|---|---|---|---|---|---|\n"
                   + "\n".join(f"| {c} | {net['per_class'][c]['rot_err_deg']:.2f} | {ens['per_class'][c]['rot_err_deg']:.2f} | "
                                f"{res['per_class'][c]['rot_err_deg']:.2f} | {base['per_class'][c]['rot_err_deg']:.2f} | "
                                f"{base['per_class'][c]['rot_err_deg'] - res['per_class'][c]['rot_err_deg']:+.2f} |"
@@ -83,23 +82,23 @@ def main_tables(per_class: int, seconds: float) -> tuple:
                     f"{base['mean']['rot_err_deg']:.2f} | {base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
     tp = evaluate.throughput(model, seconds=seconds)
     out["throughput_cpu"] = tp
-    full_cfg = model.post_cfg
-    model.post_cfg = replace(full_cfg, subsets=1)  # what a user who needs speed gives up
-    tp1 = evaluate.throughput(model, n_points=full_cfg.subsets * model.cfg.n_points, seconds=seconds)
-    model.post_cfg = full_cfg
+    full_subsets = model.subsets
+    model.subsets = 1  # what a user who needs speed gives up
+    tp1 = evaluate.throughput(model, n_points=full_subsets * model.cfg.n_points, seconds=seconds)
+    model.subsets = full_subsets
     out["throughput_cpu_one_draw"] = tp1
-    from safag.post import refine_poses
+    from safag.refine import refine_poses
 
     data = load_npz(default_test_path("seen"))
     t0 = time.perf_counter()
     refine_poses(np.tile(np.eye(4), (len(data["cls"]), 1, 1)), data["points"], [CLASS_NAMES[c] for c in data["cls"]],
-                 model.post_cfg, model.hinge_probe)
+                 model.refine_cfg, model.hinge_probe)
     out["post_ms_per_part"] = 1000 * (time.perf_counter() - t0) / len(data["cls"])
-    md.append(f"Post-steps alone: {out['post_ms_per_part']:.2f} ms per part ({data['points'].shape[1]} points, the "
+    md.append(f"Refiner alone: {out['post_ms_per_part']:.2f} ms per part ({data['points'].shape[1]} points, the "
               f"{len(data['cls'])} test_seen parts).")
     md.append(f"**Inference throughput, `safag.predict_batch` on parts of {tp['batch_1']['points_per_part']} points (this CPU, "
               "1 thread per process as trained; no GPU in this session)**: the bundled settings "
-              f"({full_cfg.subsets}-draw ensemble + post-steps), and with one draw (`subsets = 1`)\n\n"
+              f"({full_subsets}-draw ensemble + refiner), and with one draw (`subsets = 1`)\n\n"
               "| batch | parts/s | ms per batch | parts/s, one draw | ms per batch, one draw |\n|---|---|---|---|---|\n"
               + "\n".join(f"| {k.split('_')[1]} | {v['samples_per_s']:.1f} | {v['ms_per_batch']:.1f} | "
                            f"{tp1[k]['samples_per_s']:.1f} | {tp1[k]['ms_per_batch']:.1f} |" for k, v in tp.items()))
@@ -253,19 +252,19 @@ def _door_modes(R_pred, R_gt) -> dict:
 
 
 def _hinge_features(points):
-    """Per door sample: safag.post.hinge_features (a 10 x 3 point-density histogram in the frame the
+    """Per door sample: safag.refine.hinge.hinge_features (a 10 x 3 point-density histogram in the frame the
     points and camera-up give, + the view direction in it; no truth used) -> (X (S, 33), frames (S, 3, 3))."""
     import numpy as np
 
-    from safag.post import hinge_features
+    from safag.refine.hinge import hinge_features
 
     X, frames = zip(*[hinge_features(p) for p in points])
     return np.array(X), np.array(frames)
 
 
 def _logreg(Xtr, ytr, Xte, C: float = 1.0):
-    """safag.post.logistic_regression fitted on (Xtr, ytr) -> predicted labels of Xte."""
-    from safag.post import logistic_regression
+    """safag.refine.hinge.logistic_regression fitted on (Xtr, ytr) -> predicted labels of Xte."""
+    from safag.refine.hinge import logistic_regression
 
     mu, sd, w, b = logistic_regression(Xtr, ytr == 1, C)
     return ((Xte - mu) / sd) @ w + b > 0
@@ -427,10 +426,6 @@ def diagnose(paths) -> tuple:
     return "\n\n".join(md), out
 
 
-POST_GRID = {"normal_weighting": ("area", "none"), "flatness_scale": (0.15, 0.25, 0.4, 0.6, float("inf")),
-             "flatness_power": (1.0, 2.0), "max_angle_deg": (30.0, 45.0, 60.0)}
-
-
 def _class_balanced_diff(err_a, err_b, cls) -> tuple:
     """(mean over classes of the per-class mean of err_a - err_b, its standard error) for paired
     per-sample errors (S,) of two settings on the same samples of class indices ``cls`` (S,)."""
@@ -443,13 +438,6 @@ def _class_balanced_diff(err_a, err_b, cls) -> tuple:
     return float(np.mean(means)), float(np.sqrt(np.sum(var)) / len(ks))
 
 
-FACE_GRID = (0.0, 0.1, 0.2, 0.3, 0.5)  # the face snap's flatness threshold (0: off)
-FRONT_GRID = {"front_guard_deg": (30.0, 45.0, 60.0), "front_min_inliers": (0.3, 0.5, 0.7)}
-EDGE_GRID = (10.0, 20.0, 45.0)  # the edge snap's largest turn (deg)
-EDGE_CANDIDATES = ("hinge_door", "hinge_lid", "slider_drawer", "line_fixed_handle", "hinge_handle")  # parts with straight outlines
-SUBSETS_GRID = (1, 3, 4)  # a stored sample of 1024 points holds 4 disjoint draws of 256; a medoid of 2 is the first
-
-
 def _rot_errors(T, data) -> list:
     from core.gapart import CLASSES
     from core.pose_errors import pose_errors
@@ -457,287 +445,186 @@ def _rot_errors(T, data) -> list:
     return [pose_errors(T[i], data["T_cp"][i], CLASSES[c])["rot_err_deg"] for i, c in enumerate(data["cls"])]
 
 
-def post_grid(per_class_train: int = 250) -> tuple:
-    """How the inference settings (safag/post.py PostConfig) were chosen. Each by its selection score:
-    the average of the mean errors on the checkpoint's training set (its last stage's) and on
-    train_seen_oblique (views past the training range, not trained on); the test sets are shown
-    beside, not used:
+SUBSETS_GRID = (1, 3, 4)  # a stored sample of 1024 points holds 4 disjoint draws of 256; a medoid of 2 is the first
+SOLVER_GRID = (  # (what, {setting: values}) searched in this order, each on the choices before it
+    ("plane blend", {"flatness_scale": (0.15, 0.25, 0.4, 0.6, 1.0), "flatness_power": (1.0, 2.0), "max_angle_deg": (30.0, 45.0, 60.0)}),
+    ("face snap", {"face_flatness": (0.0, 0.1, 0.2, 0.3, 0.5)}),
+    ("drawer front", {"front_guard_deg": (30.0, 45.0, 60.0), "front_min_inliers": (0.3, 0.5, 0.7)}),
+    ("outline", {"edge_max_turn_deg": (10.0, 20.0, 45.0)}),
+)
+PART_RULES = ("plane", "face", "front", "outline", "hinge")  # the rules a lone part's points can feed
 
-    1. The ensemble size ``subsets`` (safag/ensemble.py): the lowest score of SUBSETS_GRID (its
-       paired, class-balanced difference to the others and that difference's standard error shown).
-    2. On those poses, every grid point of the normal blend. Per normal weighting: the lowest score
-       among finite flatness scales (a weight that ignores flatness trusts
-       a plane fit on curved parts). Between the two weightings: the lower score, unless they
-       differ by less than two standard errors of the paired difference; such a tie goes to "area",
-       the fit that pixel sampling does not bias (safag.post.pixel_area_weights).
-    2b. The face snap's flatness threshold (FACE_GRID), on the chosen blend: the lowest score.
-    2c. Per class, step 1 (blend and face snap) on or off: on where the class's score is lower with it.
-    3. The drawer front snap's guard angle x minimum inlier share (FRONT_GRID), or the snap off:
-       the lowest score of the drawers' means, on the chosen blend's poses.
-    4. The edge snap (step 4): its largest turn (EDGE_GRID) by the score of the candidate classes'
-       mean with all of them on, on the poses of steps 1 and 3 as chosen; then per class, on where
-       the class's score is lower with it.
-    5. The hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
+
+def refine_grid(per_class_train: int = 250) -> tuple:
+    """How the refiner's settings (safag/refine RefineConfig) and each class's rules (core/gapart.py)
+    were chosen: by running the shipped refiner, its measurements (``measure_parts``, once per
+    measurement setting, with every part rule on) and its solver (``solve_parts``, per setting, on
+    those measurements restricted to the rules in force: the same as ``refine_poses``). Each choice
+    by its selection score, the average of the mean errors over the classes on the checkpoint's
+    training set and on train_seen_oblique (views past the training range); the test sets are shown,
+    never used. Order: the ensemble size; the plane fit's weighting (area unless plain is better by
+    two standard errors of the paired class-balanced difference); each SOLVER_GRID group, the lowest
+    score; each class's part rules, toggled one at a time, kept where the class's score is lower;
+    the hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
     import itertools
     from dataclasses import replace
 
     import numpy as np
 
-    from core.gapart import CLASS_NAMES
+    from core.gapart import CLASS_NAMES, get_class
     from safag import evaluate
     from safag.checkpoint import load_checkpoint
     from safag.data import DATA_DIR, load_npz, test_set_paths
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
-    from safag.post import (PostConfig, dominant_plane, edge_step, front_snap, hinge_features, logistic_regression,
-                            normal_step, pixel_area_weights, plane_normal, ransac_plane, refine_poses)
+    from safag.refine import measure_parts, solve_parts
+    from safag.refine.config import rules_override
+    from safag.refine.hinge import hinge_features, logistic_regression
 
     model, ck = load_checkpoint()
     train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
     tn = train_path.stem
     sets = {"train": _subset(load_npz(train_path), per_class_train), "train_oblique": load_npz(DATA_DIR / "train_seen_oblique.npz"),
             **{f"test_{name}": load_npz(path) for name, path in test_set_paths().items()}}
+    select = ("train", "train_oblique")
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
-    # the network on the largest ensemble's draws once; a smaller ensemble is a prefix of them
     kmax, n = max(SUBSETS_GRID), model.cfg.n_points
     draws = {}
-    for k, d in sets.items():
+    for k, d in sets.items():  # the network on the largest ensemble's draws once; a smaller one is a prefix
         dr = np.stack([disjoint_samples(p, n, kmax) for p in d["points"]], 1)  # (kmax, S, n, 3)
         T, _ = network_poses(model, dr.reshape(-1, n, 3), np.tile(d["cls"], len(dr)))
         draws[k] = T.reshape(len(dr), -1, 4, 4)
-    ens = {m: {k: np.stack([medoid_pose(draws[k][:m, i], names[k][i])[0] for i in range(len(names[k]))])
-               for k in sets} for m in SUBSETS_GRID}
-    tr, tro = sets["train"], sets["train_oblique"]
+    ens = {m: {k: np.stack([medoid_pose(draws[k][:m, i], names[k][i])[0] for i in range(len(names[k]))]) for k in sets}
+           for m in SUBSETS_GRID}
 
-    def pick(sc):  # the selection score: front and oblique training-side views count alike
+    def errors(T, k):
+        return np.array(_rot_errors(T, sets[k]))
+
+    def means(T):  # {set: mean over classes}
+        return {k: evaluate.score(T[k], sets[k])["mean"]["rot_err_deg"] for k in sets}
+
+    def pick(sc):
         return (sc["train"] + sc["train_oblique"]) / 2
 
-    def train_errors(T):  # per-sample errors of poses {set: T} on both selection sets
-        return _rot_errors(T["train"], tr), _rot_errors(T["train_oblique"], tro)
-
-    def paired_diff(a, b):  # the selection score's paired, class-balanced difference and its standard error
-        (d1, s1), (d2, s2) = _class_balanced_diff(a[0], b[0], tr["cls"]), _class_balanced_diff(a[1], b[1], tro["cls"])
+    def paired(Ta, Tb):  # the selection score's paired class-balanced difference a - b and its standard error
+        (d1, s1), (d2, s2) = (_class_balanced_diff(errors(Ta[k], k), errors(Tb[k], k), sets[k]["cls"]) for k in select)
         return (d1 + d2) / 2, float(np.hypot(s1, s2) / 2)
 
-    ens_err = {m: train_errors(ens[m]) for m in SUBSETS_GRID}
-    ens_score = {m: {k: evaluate.score(ens[m][k], d)["mean"]["rot_err_deg"] for k, d in sets.items()} for m in SUBSETS_GRID}
-    m_best = min(SUBSETS_GRID, key=lambda m: pick(ens_score[m]))
-    ens_diff = {m: paired_diff(ens_err[m], ens_err[m_best]) for m in SUBSETS_GRID}
-    subsets = m_best
+    ens_means = {m: means(ens[m]) for m in SUBSETS_GRID}
+    subsets = min(SUBSETS_GRID, key=lambda m: pick(ens_means[m]))
     raw = ens[subsets]
-    out = {"subsets": {str(m): {**ens_score[m], "train_minus_best_deg": ens_diff[m][0], "standard_error_deg": ens_diff[m][1]}
-                       for m in SUBSETS_GRID}, "chosen_subsets": subsets}
-    # how much one draw's choice of points moves the mean: each of the kmax draws alone
-    out["single_draws"] = {k: [evaluate.score(draws[k][j], d)["mean"]["rot_err_deg"] for j in range(len(draws[k]))]
-                           for k, d in sets.items()}
-    ens_rows = [f"| {m} | {ens_score[m]['train']:.2f} | {ens_score[m]['train_oblique']:.2f} | {pick(ens_score[m]):.2f}"
-                f"{' **chosen**' if m == subsets else ''} | {ens_diff[m][0]:+.2f} +- {ens_diff[m][1]:.2f} | "
-                f"{ens_score[m]['test_seen']:.2f} | {ens_score[m]['test_unseen']:.2f} | {ens_score[m]['test_seen_oblique']:.2f} | "
-                f"{ens_score[m]['test_unseen_oblique']:.2f} |" for m in SUBSETS_GRID]
-    # the grid starts from step 1 on every class without the face snap, whatever today's defaults: both are chosen below
-    base_cfg = replace(PostConfig(), subsets=subsets, face_flatness=0.0, normal_classes=CLASS_NAMES)
-    # the plane fits do not depend on the blend's settings: once per sample and weighting
-    fits = {}
-    for wname in POST_GRID["normal_weighting"]:
-        for k, d in sets.items():
-            fits[wname, k] = [plane_normal(p, base_cfg.robust_iters, base_cfg.robust_k,
-                                           pixel_area_weights(p, base_cfg.normal_k, base_cfg.min_incidence_cos) if wname == "area" else None)
-                              for p in d["points"]]
+    out = {"subsets": {str(m): {**ens_means[m], "score": pick(ens_means[m])} for m in SUBSETS_GRID}, "chosen": {"subsets": subsets}}
+    md = [f"Every choice by its **selection score**: the average of the mean rotation errors over the 9 classes on {tn} "
+          "(the training set, views within 65 deg) and on train_seen_oblique (seen parts viewed 65 to 88 deg off their "
+          "axis; not trained on). Test columns are shown, never used. Every figure is the shipped refiner's "
+          "(safag.refine: measure_parts, then solve_parts).",
+          f"**Ensemble size** (network poses, no refiner; deg). Chosen: {subsets}.\n\n"
+          f"| subsets | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
+          "|---|---|---|---|---|---|---|---|\n"
+          + "\n".join(f"| {m} | " + " | ".join(f"{v:.2f}" for v in (ens_means[m]['train'], ens_means[m]['train_oblique'],
+                                                                    pick(ens_means[m]), ens_means[m]['test_seen'], ens_means[m]['test_unseen'],
+                                                                    ens_means[m]['test_seen_oblique'], ens_means[m]['test_unseen_oblique'])) + " |"
+                       for m in SUBSETS_GRID)]
+    # measurements with every part rule on (the scene rules need a frame: not here), once per weighting
+    everything = tuple(f"{c}:{'+'.join(sorted(set(PART_RULES) | set(get_class(c).refine)))}" for c in CLASS_NAMES)
+    base = replace(model.refine_cfg, rules=())
+    measured = {}
+    for w in ("area", "none"):
+        cfg = replace(base, normal_weighting=w, rules=everything)
+        measured[w] = {k: measure_parts(d["points"], names[k], cfg, model.hinge_probe) for k, d in sets.items()}
 
-    centroids = {k: d["points"].mean(1) for k, d in sets.items()}
-
-    def blended(cfg, k):
-        T = raw[k].copy()
-        for i, (n, f) in enumerate(fits[cfg.normal_weighting, k]):
-            if names[k][i] in cfg.normal_classes:
-                T[i, :3, :3] = normal_step(T[i, :3, :3], n, f, centroids[k][i], names[k][i], cfg)
-        return T
-
-    lid = CLASS_NAMES.index("slider_lid")
-    rows = []
-    out["grid"] = []
-    for wname, fs, fp, ma in itertools.product(*POST_GRID.values()):
-        if fs == float("inf") and fp != 1.0:
-            continue
-        cfg = replace(base_cfg, normal_weighting=wname, flatness_scale=fs, flatness_power=fp, max_angle_deg=ma, hinge_side=False)
-        sc = {k: evaluate.score(blended(cfg, k), d) for k, d in sets.items()}
-        r = {"normal_weighting": wname, "flatness_scale": fs, "flatness_power": fp, "max_angle_deg": ma,
-             **{k: {"mean": v["mean"]["rot_err_deg"], "slider_lid": v["per_class"]["slider_lid"]["rot_err_deg"]} for k, v in sc.items()}}
-        out["grid"].append(r)
-    base = ens_score[subsets]
-    for r in out["grid"]:
-        r["score"] = pick({k: r[k]["mean"] for k in ("train", "train_oblique")})
-    best = {w: min((r for r in out["grid"] if r["normal_weighting"] == w and np.isfinite(r["flatness_scale"])),
-                   key=lambda r: r["score"]) for w in POST_GRID["normal_weighting"]}
-    err = {}
-    for w, r in best.items():
-        cfg = replace(base_cfg, **{k: r[k] for k in POST_GRID}, hinge_side=False)
-        err[w] = train_errors({k: blended(cfg, k) for k in ("train", "train_oblique")})
-    diff, se = paired_diff(err["area"], err["none"])
-    chosen = best["area"] if abs(diff) < 2 * se or diff < 0 else best["none"]
-    out["chosen"] = {"subsets": subsets, **{k: chosen[k] for k in POST_GRID}}
-    out["weighting_diff_train"] = {"area_minus_none_deg": diff, "standard_error_deg": se}
-    for r in sorted(out["grid"], key=lambda r: r["score"]):
-        mark = " **chosen**" if r is chosen else (" (best plain)" if r is best["none"] else (" (best area)" if r is best["area"] else ""))
-        rows.append(f"| {r['normal_weighting']} | {r['flatness_scale']} | {r['flatness_power']:g} | {r['max_angle_deg']:g} | "
-                    f"{r['train']['mean']:.2f} | {r['train_oblique']['mean']:.2f} | {r['score']:.2f}{mark} | "
-                    f"{r['test_seen']['mean']:.2f} | {r['test_unseen']['mean']:.2f} | {r['test_seen_oblique']['mean']:.2f} | "
-                    f"{r['train']['slider_lid']:.2f} | {r['test_seen']['slider_lid']:.2f} | {r['test_unseen']['slider_lid']:.2f} |")
-    md = [f"Every setting is chosen by its **selection score**: the average of the mean rotation errors over the 9 classes on "
-          f"{tn} (the training set, views within 65 deg) and on train_seen_oblique (other seen parts viewed 65 to 88 deg "
-          "off their axis, as an orbiting scan sees many of them; not trained on). The test columns are shown, not used.",
-          "**Ensemble size** (safag/ensemble.py; the network's poses, no post-steps; deg). Chosen: the lowest score; "
-          "the difference to it is paired and class-balanced, with its standard error.\n\n"
-          f"| subsets | {tn} | train_seen_oblique | score | minus the best, +- s.e. | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
-          "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(ens_rows)
-          + "\n\nEach disjoint draw alone (mean rotation error, deg): "
-          + "; ".join(f"{k} " + " / ".join(f"{v:.2f}" for v in vs) for k, vs in out["single_draws"].items()) + ".",
-          f"**Normal blend settings**, on the chosen ensemble's poses ({subsets} subsets; hinge step and face snap off; deg). Per weighting, "
-          "the lowest score among finite flatness scales; between the weightings, the lower score "
-          "unless they differ by less than two standard errors of the paired class-balanced difference, a tie going "
-          "to area weighting (unbiased under pixel sampling). Before the blend: "
-          + ", ".join(f"{k} {v:.2f}" for k, v in base.items()) + f" (slider_lid is class {lid + 1}).\n\n"
-          f"Best area-weighted minus best plain, selection score: {diff:+.3f} deg (standard error {se:.3f}): "
-          + ("a tie" if abs(diff) < 2 * se else "significant") + f"; chosen: {chosen['normal_weighting']}.\n\n"
-          f"| weighting | flatness_scale | power | max angle | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | slider_lid train | slider_lid seen | slider_lid unseen |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)]
-    # the face snap's flatness on the chosen blend: the lowest average of the front and oblique train means
-    blend_cfg = replace(base_cfg, **{k: chosen[k] for k in POST_GRID}, hinge_side=False)
-    out["face_grid"] = []
-    for v in FACE_GRID:
-        sc = {k: evaluate.score(blended(replace(blend_cfg, face_flatness=v), k), d)["mean"]["rot_err_deg"] for k, d in sets.items()}
-        out["face_grid"].append({"face_flatness": v, **sc, "score": pick(sc)})
-    face_best = min(out["face_grid"], key=lambda r: r["score"])
-    out["chosen"]["face_flatness"] = face_best["face_flatness"]
-    blend_cfg = replace(blend_cfg, face_flatness=face_best["face_flatness"])
-    face_cols = ("train", "train_oblique", "score", "test_seen", "test_unseen", "test_seen_oblique", "test_unseen_oblique")
-    md.append("**Face snap** (safag/post.py step 1, on the chosen blend; deg). Chosen: the lowest score; 0 is off.\n\n"
-              f"| face_flatness | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
-              "|---|---|---|---|---|---|---|---|\n"
-              + "\n".join(f"| {r['face_flatness']:g}{' **chosen**' if r is face_best else ''} | "
-                           + " | ".join(f"{r[c]:.2f}" for c in face_cols) + " |" for r in out["face_grid"]))
-    # step 1 per class: kept where it lowers the class's score
-    step1 = {k: evaluate.score(blended(blend_cfg, k), sets[k])["per_class"] for k in ("train", "train_oblique")}
-    none = {k: evaluate.score(raw[k], sets[k])["per_class"] for k in ("train", "train_oblique")}
-    out["step1_per_class"], class_rows = {}, []
-    for c in CLASS_NAMES:
-        on = {k: step1[k][c]["rot_err_deg"] for k in step1}
-        off = {k: none[k][c]["rot_err_deg"] for k in none}
-        out["step1_per_class"][c] = {"on": on, "off": off, "kept": bool(pick(on) <= pick(off))}
-        class_rows.append(f"| {c} | {off['train']:.2f} / {on['train']:.2f} | {off['train_oblique']:.2f} / {on['train_oblique']:.2f} | "
-                          f"{pick(off):.2f} / {pick(on):.2f} | {'on' if out['step1_per_class'][c]['kept'] else 'off'} |")
-    kept = tuple(c for c in CLASS_NAMES if out["step1_per_class"][c]["kept"])
-    out["chosen"]["normal_classes"] = kept
-    blend_cfg = replace(blend_cfg, normal_classes=kept)
-    md.append("**Step 1 per class** (the chosen blend and face snap, against the ensemble's poses; the class's mean "
-              "rotation error, deg, without / with it). Kept where the class's score is lower with it.\n\n"
-              f"| class | {tn} | train_seen_oblique | score | step 1 |\n|---|---|---|---|---|\n" + "\n".join(class_rows))
-    # drawer front snap on the chosen blend's poses
-    drawer = CLASS_NAMES.index(base_cfg.front_class)
-    front_rows, out["front_grid"] = [], []
-    for k, d in sets.items():
-        sel = np.nonzero(d["cls"] == drawer)[0]
-        T = blended(blend_cfg, k)[sel]
-        planes = [dominant_plane(d["points"][i], base_cfg.front_ransac_m, base_cfg.front_iterations) for i in sel]
-        sub = {"T_cp": d["T_cp"][sel], "cls": d["cls"][sel]}
-        fits[k, "front"] = (T, planes, sub)
-    before = {k: float(np.mean(_rot_errors(T, sub))) for k, (T, _, sub) in ((k, fits[k, "front"]) for k in sets)}
-    # is the largest plane the front? its normal against the true pull axis x
-    plane_x_deg = {k: np.degrees(np.arccos(np.clip(np.abs(np.einsum("si,si->s", np.array([n for n, _ in planes]), sub["T_cp"][:, :3, 0])), 0, 1)))
-                   for k, (_, planes, sub) in ((k, fits[k, "front"]) for k in sets)}
-    out["front_plane_vs_x_deg"] = {k: {"n": int(len(v)), "within_5deg": int(np.sum(v < 5)), "median": float(np.median(v))}
-                                   for k, v in plane_x_deg.items()}
-    for ga, mi in itertools.product(*FRONT_GRID.values()):
-        cfg = replace(blend_cfg, front_guard_deg=ga, front_min_inliers=mi)
-        r = {"front_guard_deg": ga, "front_min_inliers": mi}
+    def solve(cfg, table=None):
+        table = table or cfg.rule_table()
+        T = {}
         for k in sets:
-            T, planes, sub = fits[k, "front"]
-            T2 = T.copy()
-            for j, (nrm, share) in enumerate(planes):
-                T2[j, :3, :3] = front_snap(T[j, :3, :3], nrm, share, cfg)
-            r[k] = float(np.mean(_rot_errors(T2, sub)))
-        out["front_grid"].append(r)
-    fbest = min(out["front_grid"], key=pick)
-    out["chosen"].update({k: fbest[k] for k in FRONT_GRID}, front_snap=bool(pick(fbest) <= pick(before)))
-    front_rows.append(f"| off | | {before['train']:.2f} | {before['train_oblique']:.2f} | {pick(before):.2f}"
-                      f"{'' if out['chosen']['front_snap'] else ' **chosen**'} | {before['test_seen']:.2f} | "
-                      f"{before['test_unseen']:.2f} | {before['test_seen_oblique']:.2f} | {before['test_unseen_oblique']:.2f} |")
-    for r in sorted(out["front_grid"], key=pick):
-        front_rows.append(f"| {r['front_guard_deg']:g} | {r['front_min_inliers']:g} | {r['train']:.2f} | {r['train_oblique']:.2f} | "
-                          f"{pick(r):.2f}{' **chosen**' if r is fbest and out['chosen']['front_snap'] else ''} | {r['test_seen']:.2f} | {r['test_unseen']:.2f} | "
-                          f"{r['test_seen_oblique']:.2f} | {r['test_unseen_oblique']:.2f} |")
-    md.append(f"**Drawer front snap** (safag/post.py step 3; {base_cfg.front_class}'s mean rotation error, deg, on the chosen "
-              "blend's poses). Chosen: the lowest score of the drawers' means. Without the snap: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in before.items()) + ". The RANSAC plane's normal within 5 deg of the "
-              "true pull axis x: " + ", ".join(f"{k} {v['within_5deg']} of {v['n']} (median {v['median']:.1f} deg)"
-                                               for k, v in out["front_plane_vs_x_deg"].items()) + ".\n\n"
-              f"| guard (deg) | min inlier share | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
-              "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(front_rows))
-    # step 4, the edge snap, on the poses of steps 1 and 3 as chosen (the hinge step is a turn about z: it commutes)
-    step_cfg = replace(blend_cfg, **{k: fbest[k] for k in FRONT_GRID}, front_snap=out["chosen"]["front_snap"],
-                       hinge_side=False, edge_classes=())
-    stepped = {k: refine_poses(raw[k], d["points"], names[k], step_cfg) for k, d in sets.items()}
-    fronts = {k: {i: ransac_plane(d["points"][i], step_cfg.front_ransac_m, step_cfg.front_iterations)[2]
-                  for i, c in enumerate(names[k]) if c == step_cfg.front_class} for k, d in sets.items()}
-
-    def edged(k, turn):
-        T, cfg = stepped[k].copy(), replace(step_cfg, edge_max_turn_deg=turn)
-        for i, c in enumerate(names[k]):
-            if c in EDGE_CANDIDATES:
-                T[i, :3, :3] = edge_step(T[i, :3, :3], sets[k]["points"][i], c, fronts[k].get(i), cfg)
+            ms = [replace(m, rules=table[m.cls], plane=m.plane if "plane" in table[m.cls] else None,
+                          front=m.front if "front" in table[m.cls] else None, hinge=m.hinge if "hinge" in table[m.cls] else None)
+                  for m in measured[cfg.normal_weighting][k]]
+            T[k] = solve_parts(raw[k], ms, cfg)[0]
         return T
 
-    def per_class(T, k):
-        pc = evaluate.score(T, sets[k])["per_class"]
-        return {c: pc[c]["rot_err_deg"] for c in EDGE_CANDIDATES}
-
-    edge_off = {k: per_class(stepped[k], k) for k in sets}
-    out["edge_grid"] = [{"edge_max_turn_deg": t, **{k: per_class(edged(k, t), k) for k in sets}} for t in EDGE_GRID]
-
-    def cand_mean(r, k):
-        return float(np.mean(list(r[k].values())))
-
-    ebest = min(out["edge_grid"], key=lambda r: pick({k: cand_mean(r, k) for k in ("train", "train_oblique")}))
-    kept = tuple(c for c in EDGE_CANDIDATES
-                 if pick({k: ebest[k][c] for k in ("train", "train_oblique")}) < pick({k: edge_off[k][c] for k in ("train", "train_oblique")}))
-    out["chosen"].update(edge_max_turn_deg=ebest["edge_max_turn_deg"], edge_classes=kept)
-    edge_rows = [f"| {c} | " + " | ".join(f"{edge_off[k][c]:.2f} / " + " / ".join(f"{r[k][c]:.2f}" for r in out["edge_grid"])
-                                          for k in ("train", "train_oblique", "test_seen", "test_unseen"))
-                 + f" | {'on' if c in kept else 'off'} |" for c in EDGE_CANDIDATES]
-    edge_rows.append("| **mean** | " + " | ".join(f"{np.mean(list(edge_off[k].values())):.2f} / "
-                                                 + " / ".join(f"{cand_mean(r, k):.2f}" for r in out["edge_grid"])
-                                                 for k in ("train", "train_oblique", "test_seen", "test_unseen")) + " | |")
-    md.append(f"**Edge snap** (safag/post.py step 4; the class's mean rotation error, deg, off / largest turn "
-              + " / ".join(f"{t:g}" for t in EDGE_GRID) + " deg, on the chosen steps 1 and 3). Chosen: largest turn "
-              f"{ebest['edge_max_turn_deg']:g} deg (the lowest score of these classes' mean), then on per class where "
-              "its score is lower with it.\n\n"
-              f"| class | {tn} | train_seen_oblique | test_seen | test_unseen | step 4 |\n|---|---|---|---|---|---|\n"
-              + "\n".join(edge_rows))
+    chosen = base
+    before = means(solve(chosen))
+    out["bundled"] = {**before, "score": pick(before)}
+    area, plain = solve(replace(chosen, normal_weighting="area")), solve(replace(chosen, normal_weighting="none"))
+    diff, se = paired(area, plain)
+    chosen = replace(chosen, normal_weighting="none" if diff > 2 * se else "area")
+    out["weighting"] = {"area_minus_none_deg": diff, "standard_error_deg": se, "chosen": chosen.normal_weighting}
+    md.append(f"**Plane fit weighting**, the bundled solver settings: area-weighted minus plain, selection score "
+              f"{diff:+.3f} deg (standard error {se:.3f}); chosen: {chosen.normal_weighting} (area unless plain is better by "
+              "two standard errors: pixel sampling does not bias the area-weighted fit).")
+    for what, grid in SOLVER_GRID:
+        rows = []
+        for values in itertools.product(*grid.values()):
+            cfg = replace(chosen, **dict(zip(grid, values)))
+            sc = means(solve(cfg))
+            rows.append({**dict(zip(grid, values)), **sc, "score": pick(sc)})
+        best = min(rows, key=lambda r: r["score"])
+        chosen = replace(chosen, **{k: best[k] for k in grid})
+        out.setdefault("grids", {})[what] = rows
+        cols = list(grid)
+        md.append(f"**{what}** ({', '.join(cols)}; deg). Chosen: " + ", ".join(f"{k} = {best[k]:g}" for k in cols) + ".\n\n"
+                  "| " + " | ".join(cols) + f" | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
+                  + "|---" * (len(cols) + 7) + "|\n"
+                  + "\n".join("| " + " | ".join(f"{r[c]:g}" for c in cols) + " | "
+                               + " | ".join(f"{r[k]:.2f}" for k in ("train", "train_oblique", "score", "test_seen", "test_unseen",
+                                                                    "test_seen_oblique", "test_unseen_oblique"))
+                               + (" **chosen**" if r is best else "") + " |" for r in sorted(rows, key=lambda r: r["score"])[:12]))
+    table = {c: set(r) for c, r in chosen.rule_table().items()}
+    rule_rows = []
+    for c in CLASS_NAMES:
+        k_cls = CLASS_NAMES.index(c)
+        for rule in PART_RULES:
+            if rule == "face" and "plane" not in table[c]:
+                continue
+            def class_score(tab):
+                T = solve(chosen, {x: frozenset(v) for x, v in tab.items()})
+                return {k: float(errors(T[k], k)[sets[k]["cls"] == k_cls].mean()) for k in sets}
+            now = class_score(table)
+            alt = {x: set(v) for x, v in table.items()}
+            alt[c] ^= {rule}
+            other = class_score(alt)
+            keep_alt = pick(other) < pick(now)
+            rule_rows.append({"class": c, "rule": rule, "in_table": rule in table[c], "with": other if rule in alt[c] else now,
+                              "without": now if rule in alt[c] else other, "used": (rule in alt[c]) if keep_alt else (rule in table[c])})
+            if keep_alt:
+                table = alt
+    chosen = replace(chosen, rules=rules_override(table))
+    out["rules"] = rule_rows
+    md.append("**Rules per class** (core/gapart.py; each part rule toggled once, in order, on the choices so far; the class's "
+              "mean rotation error without / with it, deg). Used where the class's score is lower with it.\n\n"
+              f"| class | rule | {tn} | train_seen_oblique | score | used |\n|---|---|---|---|---|---|\n"
+              + "\n".join(f"| {r['class']} | {r['rule']} | {r['without']['train']:.2f} / {r['with']['train']:.2f} | "
+                           f"{r['without']['train_oblique']:.2f} / {r['with']['train_oblique']:.2f} | "
+                           f"{pick(r['without']):.2f} / {pick(r['with']):.2f} | {'yes' if r['used'] else 'no'} |" for r in rule_rows))
+    final = means(solve(chosen))
+    out["chosen"].update({f: getattr(chosen, f) for f in ("normal_weighting", *[k for _, g in SOLVER_GRID for k in g], "rules")})
+    out["final"] = {**final, "score": pick(final)}
+    same = chosen == base
+    md.append("**Result.** " + ("The search returns the bundled settings and rules." if same else
+                                f"The search differs from the bundled settings: {out['chosen']}.")
+              + " Mean rotation error (deg), bundled / chosen: "
+              + ", ".join(f"{k} {before[k]:.2f} / {final[k]:.2f}" for k in sets) + ".")
     # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's and probe_doors')
     from safag.train import _probe_set, hinge_samples
 
-    pts, R = hinge_samples(tr, base_cfg, _probe_set(train_path))
+    pts, R = hinge_samples(sets["train"], _probe_set(train_path))
     X, F = (np.array(v) for v in zip(*[hinge_features(p) for p in pts]))
     y = np.einsum("si,si->s", R[:, :, 1], F[:, :, 1]) > 0
     fold = np.arange(len(y)) % 5
 
-    def cv_accuracy(C, n_train=None):
+    def cv_accuracy(C):
         hits = []
         for f in range(5):
-            fit = np.nonzero(fold != f)[0][:n_train]
-            mu, sd, w, b = logistic_regression(X[fit], y[fit], C)
+            mu, sd, w, b = logistic_regression(X[fold != f], y[fold != f], C)
             hits.append(((((X[fold == f] - mu) / sd) @ w + b) > 0) == y[fold == f])
         return float(np.mean(np.concatenate(hits)))
 
     cv = {C: cv_accuracy(C) for C in (0.1, 1.0, 10.0)}
-    best_C = max(cv, key=cv.get)
-    curve = {n: cv_accuracy(best_C, n) for n in (200, 500, 1000) if n < 0.8 * len(y)}
-    out["hinge_probe_cv"], out["hinge_probe_curve"] = cv, curve
-    md.append(f"**Hinge probe** (logistic regression on safag.post.hinge_features): 5-fold cross-validated hinge-side "
-              f"accuracy on the {len(y)} doors it is fitted on ({tn}'s and probe_doors') by L2 strength C: "
-              + ", ".join(f"C = {C:g}: {100 * a:.1f}%" for C, a in cv.items()) + f". Chosen: C = {best_C:g}. "
-              "Fitted on fewer doors (same folds, C chosen): "
-              + ", ".join(f"{n}: {100 * a:.1f}%" for n, a in curve.items()) + ".")
+    out["hinge_probe_cv"] = cv
+    md.append(f"**Hinge probe** (logistic regression on safag.refine.hinge.hinge_features): 5-fold cross-validated "
+              f"hinge-side accuracy on the {len(y)} doors it is fitted on by L2 strength C: "
+              + ", ".join(f"C = {C:g}: {100 * a:.1f}%" for C, a in cv.items()) + f". Chosen: C = {max(cv, key=cv.get):g}.")
     return "\n\n".join(md), out
 
 
@@ -753,7 +640,7 @@ def main():
     ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to score beside the bundled one on all four test sets")
     ap.add_argument("--skip-tables", action="store_true")
     ap.add_argument("--diagnose", nargs="*", default=[], help="checkpoints to diagnose on the classes losing to the baseline")
-    ap.add_argument("--post-grid", action="store_true", help="how the post-steps' settings were chosen (on the checkpoint's training set)")
+    ap.add_argument("--refine-grid", action="store_true", help="how the refiner's settings and rules were chosen (training data)")
     args = ap.parse_args()
     import torch
 
@@ -776,11 +663,11 @@ def main():
         md, data = diagnose(args.diagnose)
         md += f"\n\nDiagnosis runtime {time.perf_counter() - t1:.0f} s."
         print(write_result("safag_diagnose", "SAFAG: why it loses to the OBB baseline on some classes", md, data))
-    if args.post_grid:
+    if args.refine_grid:
         t1 = time.perf_counter()
-        md, data = post_grid()
+        md, data = refine_grid(10 if args.quick else 250)
         md += f"\n\nGrid runtime {time.perf_counter() - t1:.0f} s."
-        print(write_result("safag_post", "SAFAG post-steps: how their settings were chosen", md, data))
+        print(write_result("safag_refine", "SAFAG refiner: how its settings and rules were chosen", md, data))
     if args.ablations:
         t1 = time.perf_counter()
         variants = [int(v) for v in args.variants.split(",")] if args.variants else None

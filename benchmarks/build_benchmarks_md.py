@@ -19,8 +19,8 @@ ORDER = ["recon", "gt", "safag", "eval"]
 MEASURES = {
     "recon": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "gt": ["gt_tools", "recon", "synth"],
-    "safag": ["safag", "synth"],
-    "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline"],
+    "safag": ["safag", "synth", "core/gapart.py"],
+    "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline", "core/gapart.py"],
     "capture": ["capture"],
     "synth": ["synth"],
 }
@@ -47,9 +47,9 @@ HEADLINES = [
     ("safag", "SAFAG network alone, unseen, mean rot (SAFAG protocol)",
      lambda d: d["unseen"]["safag_network_only"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83",
      lambda v: v <= 10.83),
-    ("safag", "SAFAG network + post-steps, seen, mean rot (SAFAG protocol)",
+    ("safag", "SAFAG network + ensemble + refiner (rules), seen, mean rot (SAFAG protocol)",
      lambda d: d["seen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
-    ("safag", "SAFAG network + post-steps, unseen, mean rot (SAFAG protocol)",
+    ("safag", "SAFAG network + ensemble + refiner (rules), unseen, mean rot (SAFAG protocol)",
      lambda d: d["unseen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83", lambda v: v <= 10.83),
     ("eval", "eval: SAFAG + scene rules on pipeline labels, mean rot",
      lambda d: d["pooled_vs_labels"]["mean_over_classes"]["rot_err_deg"], "deg", "none set", None),

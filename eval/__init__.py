@@ -1,8 +1,10 @@
-"""Evaluation: the SAFAG model's (or anyone's) part poses scored against the labels, and a report.
+"""Evaluation: named methods' part poses scored against the labels side by side, and a report.
 
-``run(session_dir, cfg, checkpoint=None, predictions=None)`` reads gt/labels/ (and, for the model,
-gt/parts/ and gt/masks/), writes eval/scores.json, eval/report.html and, for the model,
-eval/predictions.json. Formats: docs/eval.md.
+``run(session_dir, cfg, checkpoint=None, predictions=(), model=None)`` reads gt/labels/ (and, to
+segment the parts, gt/parts/ and gt/masks/); each method is the SAFAG network (with its ensemble),
+SAFAG + refiner, or a predictions file (optionally + refiner), and all go through one path: poses,
+then ``score_frames``. Writes eval/scores.json, eval/report.html and the model's poses
+(eval/predictions.json, eval/predictions_network.json). Formats: docs/eval.md.
 """
 from __future__ import annotations
 
@@ -32,8 +34,7 @@ class EvalConfig:
     batch_size: int = 32  # parts per model call
     model_subsets: int = 0  # the model's point-subset ensemble (safag/ensemble.py): 0 keeps the checkpoint's own
                             # (4 draws); 1 is about 3x faster and some degrees less accurate (BENCHMARKS.md)
-    mount_rule: bool = True   # a fixed handle's z and a drawer's axes from the front the handle stands on (safag/scene.py)
-    handle_rule: bool = True  # a door's hinge side from the handle seen on it in the same frame (safag/scene.py)
+    refine_predictions: bool = False  # also score each predictions file with the refiner (safag/refine) as "NAME + refiner"
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
@@ -131,46 +132,85 @@ def _check_out_dir(out: Path, option: str | None) -> None:
             break
 
 
-EVAL_OUTPUTS = ("predictions.json", "scores.json", "report.html")
+EVAL_OUTPUTS = ("predictions.json", "predictions_network.json", "scores.json", "report.html")
+REFINED = " + refiner"
+
+
+def _method_scores(name: str, source: dict, labels: dict, preds: dict) -> dict:
+    rows, missing = score_frames(labels, preds)
+    return {"name": name, **source, "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing,
+            "predictions": preds}
 
 
 @writes_session
-def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=None, out_dir=None,
-        progress=None) -> dict:
-    """Score the bundled model (or ``checkpoint``), or the ``predictions`` file, against the labels.
+def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=(), model: bool | None = None,
+        out_dir=None, progress=None) -> dict:
+    """Score named methods against the labels: the bundled model (or ``checkpoint``) as "SAFAG (...)"
+    and "SAFAG (...) + refiner" when ``model`` (None: when no ``predictions`` file is given), and each
+    ``predictions`` file (a path or several) under its own method name.
 
-    Writes OUT/scores.json, OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and, for a model,
-    OUT/predictions.json. Every input is checked before anything is written; the outputs are staged
-    and swapped in together, under the session lock. Returns the scores."""
+    Writes OUT/scores.json (every method; its top-level "method", "summary", "frames" and "missing"
+    are the last method's, the headline), OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and,
+    for the model, OUT/predictions.json (refined) and OUT/predictions_network.json. Every input is
+    checked before anything is written; the outputs are staged and swapped in together, under the
+    session lock. Returns the scores."""
     from .report import build_report_html
 
+    files = [predictions] if isinstance(predictions, (str, Path)) else list(predictions or ())
+    model = not files if model is None else model
     session = Session.load(session_dir)
     labels = load_labels(session)
     out = Path(out_dir) if out_dir else session.eval_dir
     _check_out_dir(out, "--out" if out_dir else None)  # before the model runs: its work would be lost at the write
-    skipped: list = []
-    if predictions is not None:
-        method, preds = read_predictions(predictions)
-        check_against_labels(predictions, preds, labels, [int(f["index"]) for f in session.frames])
-        source = {"predictions": str(predictions)}
-    else:
-        if checkpoint is not None and not Path(checkpoint).is_file():
-            raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+    if checkpoint is not None and not Path(checkpoint).is_file():
+        raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+    indices = [int(f["index"]) for f in session.frames]
+    loaded = []
+    for path in files:  # all checked before the model runs
+        name, preds = read_predictions(path)
+        check_against_labels(path, preds, labels, indices)
+        loaded.append((name, preds, {"predictions": str(path)}))
+    names = [n for n, _, _ in loaded]
+    if len(set(names)) < len(names):
+        raise ToolkitError(f"{files[names.index(next(n for n in names if names.count(n) > 1), 1)]}: method name "
+                           "already used by another predictions file; give each file its own \"method\"")
+    items, skipped, refiner, methods = [], [], None, []
+    if model or (cfg.refine_predictions and files):
+        items, skipped = oracle_segmentation(session, labels, cfg, progress)
+    model_preds = {}
+    if model:
         from safag.predictor import predict_scene
 
-        items, skipped = oracle_segmentation(session, labels, cfg, progress)
-        preds, method, source = predict_scene(items, checkpoint, model_subsets=cfg.model_subsets,
-                                              batch_size=cfg.batch_size, mount_rule=cfg.mount_rule,
-                                              handle_rule=cfg.handle_rule, progress=progress)
-    rows, missing = score_frames(labels, preds)
-    scores = {"session": str(session.root), "method": method, **source, "config": config_dict(cfg),
-              "segmentation": SEGMENTATION if predictions is None else "the predictions file's own",
-              "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing, "skipped": skipped}
-    gallery = render_gallery(session, labels, preds, rows, cfg)
+        model_preds, records, predictor = predict_scene(items, checkpoint, cfg.model_subsets, cfg.batch_size,
+                                                        progress=progress)
+        refiner = {"config": config_dict(predictor.refine_cfg), "records": records}
+        src = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
+        methods += [_method_scores(n, src, labels, p) for n, p in model_preds.items()]
+    for name, preds, src in loaded:
+        methods.append(_method_scores(name, src, labels, preds))
+        if cfg.refine_predictions:
+            from safag.predictor import load_predictor, refine_predictions
+
+            predictor = load_predictor(checkpoint)
+            refined, records = refine_predictions(items, preds, predictor.refine_cfg, predictor.hinge_probe)
+            methods.append(_method_scores(name + REFINED, src, labels, refined))
+            refiner = refiner or {"config": config_dict(predictor.refine_cfg), "records": []}
+            refiner.setdefault("records_by_method", {})[name + REFINED] = records
+    if len({m["name"] for m in methods}) < len(methods):
+        raise ToolkitError(f"{files[0]}: its method name is the model's; give the file its own \"method\"")
+    head = methods[-1]
+    gallery = render_gallery(session, labels, head["predictions"], head["frames"], cfg)
+    methods = [{k: v for k, v in m.items() if k != "predictions"} for m in methods]
+    scores = {"session": str(session.root), "method": head["name"], "config": config_dict(cfg),
+              "segmentation": SEGMENTATION if items else "the predictions files' own",
+              "summary": head["summary"], "frames": head["frames"], "missing": head["missing"],
+              "methods": methods, "refiner": refiner, "skipped": skipped}
     html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
     with StagedOutputs(out.parent, f"eval-{out.name}", [f"{out.name}/{n}" for n in EVAL_OUTPUTS]) as staged:
-        if predictions is None:
-            write_predictions(staged.staged(f"{out.name}/predictions.json"), method, preds)
+        if model:
+            (net_name, net), (ref_name, ref) = model_preds.items()
+            write_predictions(staged.staged(f"{out.name}/predictions.json"), ref_name, ref)
+            write_predictions(staged.staged(f"{out.name}/predictions_network.json"), net_name, net)
         write_json_atomic(staged.staged(f"{out.name}/scores.json"), scores)
         write_text_atomic(staged.staged(f"{out.name}/report.html"), html)
         staged.commit()

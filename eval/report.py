@@ -153,6 +153,23 @@ def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str) -> s
     return f"<table>{head}{''.join(body)}</table>"
 
 
+def _methods_section(methods: list[dict]) -> str:
+    """Every method side by side: the mean over classes, then each class's rotation error."""
+    if len(methods) < 2:
+        return ""
+    means = _table([(m["name"], {**m["summary"]["mean_over_classes"], "n": m["summary"]["overall"].get("n", 0),
+                                 "n_missing": m["summary"]["overall"].get("n_missing", 0),
+                                 "n_flagged": m["summary"]["overall"].get("n_flagged", 0)}) for m in methods],
+                   None, "method (mean over classes)")
+    classes = [c for c in methods[0]["summary"]["per_class"]]
+    head = "<tr><th>class</th>" + "".join(f"<th>{html.escape(m['name'])}</th>" for m in methods) + "</tr>"
+    body = "".join(f"<tr><td>{html.escape(c)}</td>" + "".join(
+        f"<td>{_fmt(m['summary']['per_class'].get(c, {}).get('rot_err_deg'))}</td>" for m in methods) + "</tr>" for c in classes)
+    return (f"<section><h2>Methods side by side</h2>{means}<p class=\"note\">The same labels, frames and segmentation "
+            f"for every method; the last is the headline below.</p><h3>R<sub>e</sub> (&deg;) per class</h3>"
+            f"<table>{head}{body}</table></section>")
+
+
 def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
     """The report page. ``scores`` as eval writes to scores.json; ``gallery`` a list of {"jpeg": bytes,
     "caption": str, "flagged": bool} (colour frames with the boxes drawn on)."""
@@ -174,21 +191,20 @@ def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
     o = summ["overall"]
     notes = [f"{o.get('n', 0)} part-frames scored", f"{o.get('n_missing', 0)} without a prediction",
              f"{o.get('n_flagged', 0)} with a flagged label", f"{len(skipped)} skipped (too few segmented points)"]
-    if "mount_rule" in scores:
-        mount = scores["mount_rule"]
-        notes.append(f"{len(mount)} handle part-frames set from their host's front "
-                     f"({sum(r['drawer_set'] for r in mount)} drawer part-frames with them)")
-    if "handle_rule" in scores:
-        rule = scores["handle_rule"]
-        notes.append(f"door hinge side set by a handle in {len(rule)} part-frames "
-                     f"({sum(r['turned'] for r in rule)} turned)")
+    records = (scores.get("refiner") or {}).get("records", [])
+    if records:
+        mounted = sum(r["front_axis"] == "mount" for r in records)
+        by_handle = [r for r in records if r["side"] == "handle"]
+        notes.append(f"refiner: {mounted} part-frames set from the front a handle stands on; door hinge side "
+                     f"set by a handle in {len(by_handle)} ({sum(r['turned'] for r in by_handle)} turned)")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title><style>{_CSS}</style>
 <script>{_SCRIPT}</script></head>
 <body data-images-loaded="pending">
 <header><h1>{html.escape(title)}</h1><p>method: {html.escape(str(scores.get('method')))} &middot; {' &middot; '.join(notes)}</p></header>
 <main>
-<section><h2>Per class</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class')}
+{_methods_section(scores.get("methods", []))}
+<section><h2>Per class: {html.escape(str(scores.get('method')))}</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class')}
 <p class="note">R<sub>e</sub>: symmetry-aware rotation error (CONVENTIONS.md); R<sub>e</sub> SAFAG: the SAFAG code's protocol;
 T<sub>e</sub>: distance between box centres. Accuracy: fraction of frames within both limits (the paper's AP);
 a frame without a prediction counts as outside every limit. Mean row: the mean over classes, as the paper reports it.</p></section>

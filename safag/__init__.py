@@ -39,23 +39,26 @@ def _finite(points_c) -> np.ndarray:
     return p
 
 
-def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32) -> np.ndarray:
+def predict_batch(model, list_of_points, list_of_classes, batch_size: int = 32, refine: bool = True) -> np.ndarray:
     """Poses T_cp (B, 4, 4) float64 for B segmented parts: points (N_i, 3) in the camera frame, metres
-    (any N_i >= 16: drawn, or repeated, to the model's n_points, up to ``post_cfg.subsets`` disjoint
-    draws, safag/ensemble.py), classes by GAPart name or id. Then the post-steps (safag/post.py)."""
+    (any N_i >= 16: drawn, or repeated, to the model's n_points, up to ``model.subsets`` disjoint
+    draws, safag/ensemble.py), classes by GAPart name or id; ``refine``: then the refiner on each part
+    alone (safag/refine)."""
     if len(list_of_points) != len(list_of_classes):
         raise ShapeError(f"{len(list_of_points)} point sets but {len(list_of_classes)} classes")
     if len(list_of_points) == 0:
         return np.zeros((0, 4, 4))
     from .infer import ensemble_poses
-    from .post import refine_poses
+    from .refine import refine_poses
 
     finite = [_finite(p) for p in list_of_points]
     classes = [get_class(c) for c in list_of_classes]
     cls = np.array([c.id - 1 for c in classes], np.int64)
-    out, _ = ensemble_poses(model, finite, cls, model.post_cfg.subsets, batch_size)
-    # the post-steps see every finite point, not only the network's samples
-    return refine_poses(out, finite, [c.name for c in classes], model.post_cfg, model.hinge_probe)
+    out, _ = ensemble_poses(model, finite, cls, model.subsets, batch_size)
+    if not refine:
+        return out
+    # the refiner sees every finite point, not only the network's samples
+    return refine_poses(out, finite, [c.name for c in classes], model.refine_cfg, model.hinge_probe)
 
 
 def predict(model, points_c, class_name) -> np.ndarray:

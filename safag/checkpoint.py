@@ -13,12 +13,13 @@ from pathlib import Path
 
 import torch
 
-from core.config import checked_config, load_config
+from core.config import checked_config
 from core.errors import ToolkitError
 from core.io import write_bytes_atomic
 
 from .config import SafagConfig
-from .post import HINGE_FEATURES, PostConfig
+from .refine.config import RefineConfig, from_legacy
+from .refine.hinge import HINGE_FEATURES
 
 FORMAT = "safag-checkpoint"
 # SafagConfig switches newer than the first checkpoints: a saved config without one predates it (off)
@@ -27,13 +28,13 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "safag_de
 
 
 def save_checkpoint(path, model, meta: dict | None = None, train_state: dict | None = None, half: bool = False) -> None:
-    """Write atomically (an interrupted save leaves the previous file). The model's post-step
-    settings and fitted hinge probe (safag/post.py) travel in ``"post"``."""
+    """Write atomically (an interrupted save leaves the previous file). The model's inference
+    settings (ensemble size, refiner settings, fitted hinge probe) travel in ``"post"``."""
     from core.config import config_dict
 
     sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu() for k, v in model.state_dict().items()}
     obj = {"format": FORMAT, "version": 1, "config": config_dict(model.cfg), "state_dict": sd, "meta": meta or {},
-           "post": {"config": config_dict(model.post_cfg), "hinge_probe": model.hinge_probe}}
+           "post": {"subsets": model.subsets, "refine": config_dict(model.refine_cfg), "hinge_probe": model.hinge_probe}}
     if train_state is not None:
         obj["train"] = train_state
     buf = io.BytesIO()
@@ -112,11 +113,17 @@ def load_checkpoint(path=None, device: str = "cpu"):
         model.load_state_dict(float_state_dict(obj))
     except RuntimeError as e:
         raise ToolkitError(f"{path} [state_dict]: weights do not match its config ({str(e)[:200]})") from None
-    post = obj.get("post") or {}  # checkpoints older than the post-steps: default settings, no hinge probe
+    post = obj.get("post") or {}  # checkpoints older than the refiner: default settings, no hinge probe
     try:
-        model.post_cfg = load_config(PostConfig, None, **post.get("config", {}))
+        if "refine" in post:
+            model.refine_cfg = checked_config(RefineConfig, post["refine"], f"{path} [post.refine]")
+            model.subsets = post.get("subsets", 4)
+        else:  # saved before the refiner: its post-step settings, translated
+            model.subsets, model.refine_cfg = from_legacy(post.get("config", {}), f"{path} [post.config]")
     except ToolkitError as e:
-        raise ToolkitError(f"{path}: post-step settings: {e}") from None
+        raise ToolkitError(f"{path}: inference settings: {e}") from None
+    if not isinstance(model.subsets, int) or isinstance(model.subsets, bool) or model.subsets < 1:
+        raise ToolkitError(f"{path} [post.subsets]: expected an integer >= 1, got {model.subsets!r}")
     model.hinge_probe = post.get("hinge_probe")
     if model.hinge_probe is not None and model.hinge_probe.get("features") != HINGE_FEATURES:
         warnings.warn(f"{path or DEFAULT_CHECKPOINT}: its hinge probe was fitted on other door features "
@@ -124,3 +131,4 @@ def load_checkpoint(path=None, device: str = "cpu"):
                       f"`python cli.py model calibrate --checkpoint {path or DEFAULT_CHECKPOINT}`")
         model.hinge_probe = None
     return model.to(device).eval(), obj
+

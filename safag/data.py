@@ -212,7 +212,7 @@ class DataSet:
 # eval benchmark's drawers at a median 75 deg, benchmarks/bench_eval.py), so these hold only views the
 # training set never shows (65 to 88 deg). train_seen_oblique: the same views of other seen parts, not
 # trained on; the inference settings for such views are chosen on it (bench_safag.py --post-grid).
-# probe_doors: extra doors for the hinge-side probe (safag/post.py), which the training set's 250
+# probe_doors: extra doors for the hinge-side probe (safag/refine), which the training set's 250
 # leave short (its accuracy still rises up to ~1000 doors)
 OBLIQUE_VIEW_DEG = (65.0, 88.0)
 SETS = {"train_seen": DataSet(250, "seen", 7), "test_seen": DataSet(40, "seen", 101), "test_unseen": DataSet(40, "unseen", 202),

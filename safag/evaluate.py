@@ -18,16 +18,16 @@ TABLE_KEYS = ("rot_err_deg", "rot_err_safag_deg", "trans_err_cm", *THRESHOLD_KEY
 
 def predict_dataset(model, data: dict, batch_size: int = 32, post: bool = True, subsets: int | None = None) -> tuple:
     """(T_cp (S, 4, 4), learned axis (S, 3) in the part frame, unit) for a dataset dict. ``post``:
-    the model's inference steps (its ``post_cfg``: the point-subset ensemble, safag/ensemble.py, and
-    the post-steps, safag/post.py, from all the stored points); False: the network alone on one fixed
+    the model's inference steps (the point-subset ensemble of ``model.subsets`` draws, safag/ensemble.py,
+    and the refiner, safag/refine, on all the stored points); False: the network alone on one fixed
     draw of each sample. ``subsets`` overrides the ensemble's size."""
     from .infer import ensemble_poses
-    from .post import refine_poses
+    from .refine import refine_poses
 
-    m = subsets if subsets is not None else (model.post_cfg.subsets if post else 1)
+    m = subsets if subsets is not None else (model.subsets if post else 1)
     T, axis = ensemble_poses(model, data["points"], data["cls"], m, batch_size)
     if post:
-        T = refine_poses(T, data["points"], [CLASS_NAMES[c] for c in data["cls"]], model.post_cfg, model.hinge_probe)
+        T = refine_poses(T, data["points"], [CLASS_NAMES[c] for c in data["cls"]], model.refine_cfg, model.hinge_probe)
     return T, axis
 
 
@@ -59,20 +59,20 @@ def score(T_pred: np.ndarray, data: dict, axis=None) -> dict:
 
 def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds: float = 3.0) -> dict:
     """Parts per second at each batch size through ``safag.predict_batch`` (the ensemble's draws, the
-    network, the post-steps), on random part-sized clouds of ``n_points`` (default: enough for the
-    model's full ensemble, ``cfg.n_points * post_cfg.subsets``), warm start."""
+    network, the refiner), on random part-sized clouds of ``n_points`` (default: enough for the
+    model's full ensemble, ``cfg.n_points * model.subsets``), warm start."""
     from . import predict_batch
 
-    n = n_points or model.cfg.n_points * model.post_cfg.subsets
+    n = n_points or model.cfg.n_points * model.subsets
     out = {}
     rng = np.random.default_rng(0)
     for b in batch_sizes:
         pts = list(rng.normal(scale=0.03, size=(b, n, 3)) + [0, 0, 0.6])
         names = [CLASS_NAMES[c] for c in rng.integers(0, len(CLASSES), b)]
-        predict_batch(model, pts, names, batch_size=b * model.post_cfg.subsets)
+        predict_batch(model, pts, names, batch_size=b * model.subsets)
         t0, k = time.perf_counter(), 0
         while time.perf_counter() - t0 < seconds or k < 2:
-            predict_batch(model, pts, names, batch_size=b * model.post_cfg.subsets)
+            predict_batch(model, pts, names, batch_size=b * model.subsets)
             k += 1
         dt = (time.perf_counter() - t0) / k
         out[f"batch_{b}"] = {"samples_per_s": b / dt, "ms_per_batch": 1000 * dt, "points_per_part": n}

@@ -20,7 +20,7 @@ from core.gapart import CLASSES
 from .config import SafagConfig
 from .geometry import pca_frame, quat_conj, quat_exp, quat_log, quat_mul, quat_to_R
 from .ops import gather, gather_mul_max, knn, surface_max
-from .post import PostConfig
+from .refine import RefineConfig
 
 N_CLASSES = len(CLASSES)
 SYM_CODE = {"none": 0, "axis": 1, "mirror": 2}
@@ -189,9 +189,10 @@ class SAFAG(nn.Module):
     def __init__(self, cfg: SafagConfig = SafagConfig()):
         super().__init__()
         self.cfg = cfg
-        # geometric post-steps on the predicted pose (safag/post.py), applied by safag.predict_batch and
-        # evaluate.predict_dataset, not by forward(); a checkpoint carries both (checkpoint.py)
-        self.post_cfg = PostConfig()
+        # inference settings outside forward(): the point-subset ensemble's size (safag/ensemble.py), the
+        # refiner's settings and its fitted hinge probe (safag/refine); a checkpoint carries them (checkpoint.py)
+        self.subsets = 4
+        self.refine_cfg = RefineConfig()
         self.hinge_probe = None
         self.backbone = Backbone(cfg)
         H = cfg.head_dim

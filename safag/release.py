@@ -47,7 +47,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
         T, axis = evaluate.predict_dataset(model, data)
         tables[split] = {"safag": evaluate.score(T, data, axis), "obb_baseline": evaluate.score(evaluate.baseline_dataset(data), data),
                          "network_only": evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)}
-    post = {"config": config_dict(model.post_cfg), "hinge_probe_n_train": (model.hinge_probe or {}).get("n_train"),
+    post = {"subsets": model.subsets, "config": config_dict(model.refine_cfg), "hinge_probe_n_train": (model.hinge_probe or {}).get("n_train"),
             "hinge_probe_C": (model.hinge_probe or {}).get("C")}
     card = {"meta": meta, "model": cfg_run["model"], "train": cfg_run["train"], "tables": tables, "post": post,
             "fixed_set": {**FIXED_SET, "n_points": model.cfg.n_points, "rot_err_deg": fm["rot_err_deg"],
@@ -116,9 +116,9 @@ def render(card: dict) -> str:
         f"layer {m['layer']}, K = {m['n_candidates']}, N_eq = {m['n_eq']}, beta = {m['beta']}, PCA canonicalisation "
         f"{m['pca_canonical']}, head {m['head_dim']}, fixed noise {m.get('fixed_noise', False)}, camera prior "
         f"{m.get('camera_prior', False)}, slot scores {m.get('slot_scores', False)}, mean pool {m.get('mean_pool', False)}",
-        f"- Inference steps (the point-subset ensemble, safag/ensemble.py, and the post-steps, safag/post.py; settings "
-        f"chosen on {Path(meta.get('data', 'train_seen')).stem} and train_seen_oblique by `benchmarks/bench_safag.py --post-grid`): "
-        f"{card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (the training set's and probe_doors') "
+        f"- Inference steps (the point-subset ensemble, safag/ensemble.py, of {card['post'].get('subsets', 4)} draws, and the "
+        f"refiner, safag/refine; settings chosen on {Path(meta.get('data', 'train_seen')).stem} and train_seen_oblique by "
+        f"`benchmarks/bench_safag.py --refine-grid`): {card['post']['config']}; hinge probe fitted on {card['post']['hinge_probe_n_train']} seen doors (the training set's and probe_doors') "
         f"(C = {card['post']['hinge_probe_C']}; `python cli.py model calibrate`, which `model train` runs itself)",
         f"- Checkpoint size: {card['size_mb']:.1f} MB (fp32)", "",
         "The paper's defaults are N = 1024 and widths (128, 128, 256, 256, 512), 7 supports; this checkpoint is a",
@@ -131,7 +131,7 @@ def render(card: dict) -> str:
     ]
     for split, res in card["tables"].items():
         lines += [format_table(res["safag"], f"SAFAG, {split}"), "", format_table(res["obb_baseline"], f"OBB baseline, {split}"), ""]
-    lines += ["The network alone (one draw of points, no ensemble or post-steps), mean rotation error: "
+    lines += ["The network alone (one draw of points, no ensemble or refiner), mean rotation error: "
               + ", ".join(f"{split} {res['network_only']['mean']['rot_err_deg']:.2f} deg" for split, res in card["tables"].items()), ""]
     seen, unseen = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
     fs = card["fixed_set"]

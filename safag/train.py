@@ -106,7 +106,7 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         elapsed = elapsed0 + time.time() - t0
         meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
         t_fit = time.time()
-        model.hinge_probe = fit_post(data, model.post_cfg, _probe_set(data_path))
+        model.hinge_probe = fit_post(data, _probe_set(data_path))
         meta["post_fit_s"] = round(time.time() - t_fit, 1)
         save_checkpoint(out / "safag.pt", model, meta=meta)
         return elapsed
@@ -159,42 +159,43 @@ def _probe_set(data_path, probe=None) -> dict | None:
     return load_npz(path)
 
 
-def hinge_samples(data: dict, post_cfg, extra: dict | None = None) -> tuple:
-    """(points list, true rotations (S, 3, 3)) of the ``post_cfg.hinge_class`` samples of the
-    training set and of ``extra`` (the probe set): what the hinge probe is fitted on."""
-    from core.gapart import get_class
+def hinge_samples(data: dict, extra: dict | None = None) -> tuple:
+    """(points list, true rotations (S, 3, 3)) of the samples of the classes the hinge probe serves
+    (core/gapart.py: "hinge") in the training set and ``extra`` (the probe set): what it is fitted on."""
+    from core.gapart import CLASSES
 
-    k = get_class(post_cfg.hinge_class).id - 1
+    ks = [c.id - 1 for c in CLASSES if "hinge" in c.refine]
+    k = ks[0] if ks else -1
     pool = [d for d in (data, extra) if d is not None]
     pts = [d["points"][i] for d in pool for i in np.nonzero(d["cls"] == k)[0]]
     R = np.concatenate([d["T_cp"][d["cls"] == k, :3, :3] for d in pool]) if pts else np.zeros((0, 3, 3))
     return pts, R
 
 
-def fit_post(data: dict, post_cfg, extra: dict | None = None) -> dict | None:
-    """The hinge-side probe (safag/post.py) fitted on ``hinge_samples`` (all their stored points);
-    None when there are fewer than 20."""
-    from .post import fit_hinge_probe
+def fit_post(data: dict, extra: dict | None = None) -> dict | None:
+    """The hinge-side probe (safag/refine/hinge.py) fitted on ``hinge_samples`` (all their stored
+    points); None when there are fewer than 20."""
+    from .refine.hinge import fit_hinge_probe
 
-    pts, R = hinge_samples(data, post_cfg, extra)
+    pts, R = hinge_samples(data, extra)
     if len(pts) < 20:
         return None
     return fit_hinge_probe(pts, R)
 
 
 def calibrate(checkpoint, data_path, out=None, probe=None) -> dict:
-    """Give an already trained ``checkpoint`` the post-steps: today's default settings (PostConfig())
-    and the hinge probe fitted on the doors of ``data_path`` (its training set) and of the probe set
+    """Give an already trained ``checkpoint`` the refiner: today's default settings (RefineConfig(),
+    a 4-draw ensemble) and the hinge probe fitted on the doors of ``data_path`` (its training set) and of the probe set
     (``probe``, default probe_doors.npz beside the training set if present); write it (to ``out``,
     default in place). Returns the probe."""
     from .checkpoint import load_checkpoint
-    from .post import PostConfig
+    from .refine import RefineConfig
 
     model, obj = load_checkpoint(checkpoint)
-    model.post_cfg = PostConfig()
-    model.hinge_probe = fit_post(load_npz(data_path), model.post_cfg, _probe_set(data_path, probe))
+    model.subsets, model.refine_cfg = 4, RefineConfig()
+    model.hinge_probe = fit_post(load_npz(data_path), _probe_set(data_path, probe))
     if model.hinge_probe is None:
-        raise ToolkitError(f"{data_path}: fewer than 20 {model.post_cfg.hinge_class} samples to fit the hinge probe on")
+        raise ToolkitError(f"{data_path}: fewer than 20 door samples to fit the hinge probe on")
     meta = {**obj.get("meta", {}), "post_fit_data": str(data_path)}
     save_checkpoint(out or checkpoint, model, meta=meta, train_state=obj.get("train"))
     return model.hinge_probe

@@ -65,10 +65,8 @@ def test_too_few_points_is_skipped_and_counted_as_a_miss(tmp_path, tiny_checkpoi
 def test_model_subsets_overrides_the_checkpoint_ensemble(tiny_checkpoint):
     """EvalConfig.model_subsets = 1 runs the network on one draw (the fast setting); 0 keeps the
     checkpoint's ensemble."""
-    from dataclasses import replace
-
     import safag
-    from safag.predictor import predict_items
+    from safag.predictor import load_predictor, network_predictions
 
     rng = np.random.default_rng(0)
     items = [{"part": "knob", "class": "hinge_knob", "index": i,
@@ -76,11 +74,65 @@ def test_model_subsets_overrides_the_checkpoint_ensemble(tiny_checkpoint):
     model = safag.load_model(tiny_checkpoint)  # reads 1024 points: 4096 hold its 4 draws
     pts, cls = [it["points_c"] for it in items], [it["class"] for it in items]
     for subsets in (1, 4):
-        model.post_cfg = replace(model.post_cfg, subsets=subsets)
-        want = safag.predict_batch(model, pts, cls)
-        got = predict_items(items, tiny_checkpoint, model_subsets=subsets if subsets == 1 else 0)
+        model.subsets = subsets
+        want = safag.predict_batch(model, pts, cls, refine=False)
+        got = network_predictions(load_predictor(tiny_checkpoint, subsets if subsets == 1 else 0), items)
         for i, T in enumerate(want):
             np.testing.assert_allclose(got["knob"][i], T, atol=1e-6)
     # the two settings really differ: the ensemble's translation is the mean over its draws
-    one, four = (predict_items(items, tiny_checkpoint, model_subsets=m)["knob"] for m in (1, 0))
+    one, four = (network_predictions(load_predictor(tiny_checkpoint, m), items)["knob"] for m in (1, 0))
     assert not all(np.allclose(one[i], four[i], atol=1e-6) for i in range(3))
+
+
+def _labels_as_predictions(root, path, method, turn_deg=0.0):
+    """The session's labels written as a predictions file, turned by ``turn_deg`` about each part's x."""
+    from core.se3 import make_T, rot_axis_angle
+
+    parts = {}
+    for f in sorted((root / "gt" / "labels").glob("*.json")):
+        lab = json.loads(f.read_text())
+        turn = make_T(rot_axis_angle([1.0, 0.0, 0.0], np.radians(turn_deg)))
+        parts[lab["part"]] = [{"index": fr["index"], "T_cp": (np.asarray(fr["T_cp"]) @ turn).tolist()}
+                              for fr in lab["frames"] if fr.get("visible_px") and fr.get("T_cp") is not None]
+    path.write_text(json.dumps({"format": "gapart-predictions", "version": 1, "method": method, "parts": parts}))
+    return path
+
+
+def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpoint):
+    """SAFAG, SAFAG + refiner and two predictions files in one run: each named, each scored on the same
+    frames; a file of the labels themselves scores zero error, one turned by 7 deg scores 7 deg."""
+    root = tmp_path / "s"
+    make_session(root, n_frames=4, invisible=(3,))
+    exact = _labels_as_predictions(root, tmp_path / "exact.json", "labels")
+    turned = _labels_as_predictions(root, tmp_path / "turned.json", "labels turned 7 deg", 7.0)
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--model",
+                            "--predictions", str(exact), "--predictions", str(turned)])
+    assert r.exit_code == 0, r.output
+    s = json.loads((root / "eval" / "scores.json").read_text())
+    names = [m["name"] for m in s["methods"]]
+    assert names == ["SAFAG (tiny.pt)", "SAFAG (tiny.pt) + refiner", "labels", "labels turned 7 deg"]
+    for m in s["methods"]:
+        assert [(f["part"], f["index"]) for f in m["frames"]] == [("drawer", 0), ("drawer", 1), ("drawer", 2)]
+    by = {m["name"]: m["summary"]["mean_over_classes"] for m in s["methods"]}
+    # exact labels: zero up to float rounding of the JSON round trip
+    assert by["labels"]["rot_err_deg"] < 1e-3 and by["labels"]["trans_err_cm"] < 1e-6
+    # a turn about x of a drawer (no symmetry) is that angle; arccos near 7 deg is good to ~1e-6
+    assert by["labels turned 7 deg"]["rot_err_deg"] == pytest.approx(7.0, abs=1e-4)
+    assert s["method"] == "labels turned 7 deg" and s["summary"]["mean_over_classes"] == by["labels turned 7 deg"]
+    # the refiner's record names what set each of its part-frames
+    assert {(r["part"], r["index"]) for r in s["refiner"]["records"]} == {("drawer", i) for i in range(3)}
+    html = (root / "eval" / "report.html").read_text()
+    assert "Methods side by side" in html and all(n in html for n in names)
+    # refining a file's poses: the same path as SAFAG's, named "NAME + refiner"
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"refine_predictions": True}))
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--predictions", str(turned),
+                            "--config", str(cfg), "--out", str(tmp_path / "refined")])
+    assert r.exit_code == 0, r.output
+    s2 = json.loads((tmp_path / "refined" / "scores.json").read_text())
+    assert [m["name"] for m in s2["methods"]] == ["labels turned 7 deg", "labels turned 7 deg + refiner"]
+    assert not (tmp_path / "refined" / "predictions.json").exists()  # no model ran
+    # two files under one method name cannot be told apart: refused before anything is written
+    r = runner.invoke(app, ["eval", str(root), "--predictions", str(exact), "--predictions", str(exact),
+                            "--out", str(tmp_path / "dup")])
+    assert r.exit_code == 1 and "method name" in r.output and not (tmp_path / "dup").exists()

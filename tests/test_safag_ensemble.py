@@ -6,14 +6,13 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import safag
-from core.errors import ShapeError, ToolkitError
+from core.errors import ShapeError
 from core.gapart import CLASS_NAMES
 from core.se3 import geodesic_angle_deg
 from safag.config import SafagConfig
 from safag.ensemble import disjoint_samples, medoid_pose
 from safag.infer import network_poses
 from safag.net import SAFAG
-from safag.post import PostConfig
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
 
@@ -73,13 +72,12 @@ def test_predict_batch_keeps_one_of_its_draws_poses():
     draws = disjoint_samples(pts.astype(np.float32), TINY.n_points, 4)
     assert len(draws) == 4
     T_draws, _ = network_poses(model, draws, np.full(4, CLASS_NAMES.index("hinge_knob")))  # no symmetry
-    off = PostConfig(subsets=4, normal_blend=False, hinge_side=False)
-    model.post_cfg = off
-    T = safag.predict(model, pts, "hinge_knob")
+    model.subsets = 4
+    T = safag.predict_batch(model, [pts], ["hinge_knob"], refine=False)[0]
     M, k = medoid_pose(T_draws, "hinge_knob")
     assert np.allclose(T, M, atol=1e-6)
     # one draw: the network on draw 0, as before the ensemble
-    model.post_cfg = PostConfig(subsets=1, normal_blend=False, hinge_side=False)
-    assert np.allclose(safag.predict(model, pts, "hinge_knob"), T_draws[0], atol=1e-6)
-    with pytest.raises(ToolkitError):
-        PostConfig(subsets=0)
+    model.subsets = 1
+    assert np.allclose(safag.predict_batch(model, [pts], ["hinge_knob"], refine=False)[0], T_draws[0], atol=1e-6)
+    # the knob's rules (core/gapart.py) hold none: predict's refiner leaves the ensemble's pose as it is
+    assert np.allclose(safag.predict(model, pts, "hinge_knob"), T_draws[0], atol=1e-9)

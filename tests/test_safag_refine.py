@@ -1,6 +1,6 @@
-"""SAFAG's geometric post-steps (safag/post.py): the pixel-area weights and the robust plane normal,
-the flatness-weighted blend towards it, the hinge-side probe and fix, the drawer front snap, and
-the edge snap, and their round trip through a checkpoint."""
+"""SAFAG's refiner (safag/refine): the pixel-area weights and the robust plane normal, the
+flatness-weighted blend towards it and the face snap, the hinge-side probe, the drawer front, the
+outline, each applied where the class table says, and their round trip through a checkpoint."""
 import numpy as np
 import pytest
 import torch
@@ -9,11 +9,29 @@ from scipy.spatial.transform import Rotation
 from core.errors import ShapeError, ToolkitError
 from core.se3 import geodesic_angle_deg, is_rigid
 from safag.config import SafagConfig
-from safag.post import (HINGE_FEATURES, PostConfig, blend_toward_normal, dominant_plane, edge_angle_deg, edge_snap, face_snap,
-                        fit_hinge_probe, flips_z, front_snap, hinge_frame, hinge_side_fix, pixel_area_weights, plane_normal,
-                        refine_poses)
+from core.config import checked_config
+from safag.refine import RefineConfig, refine_poses
+from safag.refine.geometry import edge_angle_deg, edge_snap, flips_z, pixel_area_weights, plane_normal, ransac_plane
+from safag.refine.hinge import HINGE_FEATURES, fit_hinge_probe, hinge_frame
+from safag.refine.solve import blend_toward_normal, face_snap
 
 TINY = SafagConfig(n_points=64, widths=(8, 8, 16, 16, 32), head_dim=32, n_candidates=8, noise_dim=4, support_num=2)
+
+
+def _posed(R_cp, n=1):
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = R_cp
+    return T
+
+
+def _only(*rules):
+    """A RefineConfig whose named classes use only the given rules ("class:rule+rule")."""
+    return RefineConfig(rules=rules)
+
+
+def _side_fix(R_cp, points_c, probe):
+    """The hinge-side step alone on a door."""
+    return refine_poses(_posed(R_cp), [points_c], ["hinge_door"], _only("hinge_door:hinge"), probe)[0, :3, :3]
 
 
 def _angle(a, b):
@@ -114,7 +132,7 @@ def test_area_weights_remove_the_perspective_tilt_of_a_dome():
     with pytest.raises(ShapeError):
         plane_normal(p, weights=np.ones(5))
     with pytest.raises(ToolkitError):
-        PostConfig(normal_weighting="bogus")
+        RefineConfig(normal_weighting="bogus")
 
 
 def test_blend_snaps_a_flat_part_and_leaves_a_round_one():
@@ -138,7 +156,7 @@ def test_blend_snaps_a_flat_part_and_leaves_a_round_one():
     assert geodesic_angle_deg(R_ball, R_pred) < 0.2 * _angle(R_pred[:, 2], nb) + 1e-6
     # a normal far (> max_angle_deg) from every frame axis: the network's pose is kept
     far = Rotation.from_rotvec([np.radians(50.0), np.radians(40.0), 0]).as_matrix() @ R_true
-    assert np.allclose(blend_toward_normal(far, n, flat, PostConfig(max_angle_deg=20.0)), far)
+    assert np.allclose(blend_toward_normal(far, n, flat, RefineConfig(max_angle_deg=20.0)), far)
 
 
 def test_blend_is_rotation_equivariant():
@@ -177,7 +195,7 @@ def test_hinge_probe_learns_the_side_and_the_fix_flips_only_wrong_poses():
     for s in range(100, 120):
         p, R_true = _door_cloud(s % 2 == 0, s)
         wrong = R_true @ np.diag([-1.0, -1.0, 1.0])  # the hinge on the other edge
-        fixed_wrong, fixed_right = hinge_side_fix(wrong, p, probe), hinge_side_fix(R_true, p, probe)
+        fixed_wrong, fixed_right = _side_fix(wrong, p, probe), _side_fix(R_true, p, probe)
         hits += np.allclose(fixed_wrong, R_true) and np.allclose(fixed_right, R_true)
     # the shadow band is a clean cue in these clouds: every held-out door is told apart
     assert hits == 20
@@ -197,12 +215,13 @@ def test_face_snap_puts_z_on_a_flat_face_the_network_put_on_another_axis():
     lid = refine_poses(T, [p], ["slider_lid"])[0, :3, :3]
     assert _angle(lid[:, 2], R_true[:, 2]) < 0.3 and lid[:, 2] @ R_true[:, 2] > 0  # z found, facing the camera
     # without the snap the blend turns x, the nearest axis, onto the normal, and z stays 75 deg off
-    off = refine_poses(T, [p], ["slider_lid"], PostConfig(face_flatness=0.0))[0, :3, :3]
+    off = refine_poses(T, [p], ["slider_lid"], RefineConfig(face_flatness=0.0))[0, :3, :3]
     assert _angle(off[:, 2], R_true[:, 2]) > 70
-    # a class left out of step 1 (normal_classes, chosen per class by --post-grid) keeps the network's pose
-    assert np.allclose(refine_poses(T, [p], ["slider_lid"], PostConfig(normal_classes=("hinge_door",)))[0], T[0])
+    # a class whose rules leave the plane out keeps the network's pose
+    assert np.allclose(refine_poses(T, [p], ["slider_lid"], _only("slider_lid:"))[0], T[0])
     # a handle is not a face class: the blend, not the snap
-    assert np.allclose(refine_poses(T, [p], ["line_fixed_handle"])[0], refine_poses(T, [p], ["line_fixed_handle"], PostConfig(face_flatness=0.0))[0])
+    assert np.allclose(refine_poses(T, [p], ["line_fixed_handle"])[0],
+                       refine_poses(T, [p], ["line_fixed_handle"], RefineConfig(face_flatness=0.0))[0])
     # a door seen from behind: its z points away from the camera and, as the door's symmetry flips z,
     # keeps the sign nearest the network's z (the hinge side y is untouched)
     R_back = R_true @ np.diag([-1.0, 1.0, -1.0])  # pi about y: the same door
@@ -213,9 +232,13 @@ def test_face_snap_puts_z_on_a_flat_face_the_network_put_on_another_axis():
     # exactly away from the camera, for a class that keeps z's sign: pi about x
     R_away = R_true @ np.diag([1.0, -1.0, -1.0])
     assert _angle(face_snap(R_away, R_true[:, 2], p.mean(0), False)[:, 2], R_true[:, 2]) < 1e-6
-    for bad in ({"face_classes": ("slider_lidd",)}, {"normal_classes": ("knob",)}):
+    for bad in ("slider_lidd:plane", "knob:"):
         with pytest.raises(ToolkitError, match="unknown GAPart class"):
-            PostConfig(**bad)
+            _only(bad)
+    with pytest.raises(ToolkitError, match="unknown rule 'blend'"):
+        _only("slider_lid:plane+blend")
+    with pytest.raises(ToolkitError, match="class:rule"):
+        _only("slider_lid")
 
 
 def test_refine_poses_applies_each_step_where_it_belongs():
@@ -223,13 +246,14 @@ def test_refine_poses_applies_each_step_where_it_belongs():
     probe = fit_hinge_probe(*zip(*[(q, R) for q, R in (_door_cloud(s % 2 == 0, s) for s in range(40))]))
     T = np.tile(np.eye(4), (2, 1, 1))
     T[:, :3, :3] = R_true @ np.diag([-1.0, -1.0, 1.0])
-    out = refine_poses(T, [p, p], ["hinge_door", "hinge_lid"], PostConfig(normal_blend=False, edge_classes=()), probe)
+    out = refine_poses(T, [p, p], ["hinge_door", "hinge_lid"], _only("hinge_door:hinge", "hinge_lid:"), probe)
     assert np.allclose(out[0, :3, :3], R_true)    # the door's side is fixed
-    assert np.allclose(out[1], T[1])                              # step 2 is for doors only
-    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(), None)[:, :3, :3][:, :, 2],
-                       refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(), probe)[:, :3, :3][:, :, 2], atol=1e-9)
-    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, PostConfig(normal_blend=False, hinge_side=False), probe), T)
-    assert not np.shares_memory(refine_poses(T, [p, p], ["hinge_lid"] * 2, PostConfig(normal_blend=False)), T)
+    assert np.allclose(out[1], T[1])              # a class without rules keeps the network's pose
+    # the side is a turn about z: with or without the probe, z ends where the plane put it
+    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, RefineConfig(), None)[:, :3, :3][:, :, 2],
+                       refine_poses(T, [p, p], ["hinge_door"] * 2, RefineConfig(), probe)[:, :3, :3][:, :, 2], atol=1e-9)
+    assert np.allclose(refine_poses(T, [p, p], ["hinge_door"] * 2, _only("hinge_door:"), probe), T)
+    assert not np.shares_memory(refine_poses(T, [p, p], ["hinge_lid"] * 2, _only("hinge_lid:")), T)
     with pytest.raises(ShapeError, match="2 poses, 1 point sets"):
         refine_poses(T, [p], ["hinge_door"] * 2)
 
@@ -240,27 +264,27 @@ def test_refine_poses_reads_at_most_max_points():
     p = _disc(R_true, n=30000, noise_m=0.002, seed=12)
     T = np.eye(4)[None].copy()
     T[0, :3, :3] = Rotation.from_rotvec([np.radians(4.0), 0, 0]).as_matrix() @ R_true
-    thin = refine_poses(T, [p], ["slider_lid"], PostConfig())
-    full = refine_poses(T, [p], ["slider_lid"], PostConfig(max_points=len(p)))
+    thin = refine_poses(T, [p], ["slider_lid"], RefineConfig())
+    full = refine_poses(T, [p], ["slider_lid"], RefineConfig(max_points=len(p)))
     # 2 mm noise over a 10 cm disc: 4096 points pin the normal to ~0.05 deg, all 30000 to ~0.02
     assert geodesic_angle_deg(thin[0, :3, :3], full[0, :3, :3]) < 0.2
     assert _angle(thin[0, :3, 2], R_true[:, 2]) < 0.3
-    with pytest.raises(ToolkitError):
-        PostConfig(max_points=0)
+    with pytest.raises(ToolkitError, match=r"\[max_points\]"):
+        checked_config(RefineConfig, {"max_points": 0}, "refine.json")
 
 
-def test_checkpoint_carries_the_post_steps(tmp_path):
+def test_checkpoint_carries_the_refiner(tmp_path):
     from safag.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
     from safag.net import SAFAG
 
     torch.manual_seed(0)
     m = SAFAG(TINY)
-    m.post_cfg = PostConfig(flatness_scale=0.3)
+    m.refine_cfg, m.subsets = RefineConfig(flatness_scale=0.3, rules=("hinge_knob:plane",)), 3
     m.hinge_probe = {"mu": [0.0] * 33, "sd": [1.0] * 33, "w": [0.5] * 33, "b": 0.1, "n_train": 3, "C": 1.0,
                      "features": HINGE_FEATURES}
     save_checkpoint(tmp_path / "m.pt", m)
     m2, _ = load_checkpoint(tmp_path / "m.pt")
-    assert m2.post_cfg == m.post_cfg and m2.hinge_probe == m.hinge_probe
+    assert m2.refine_cfg == m.refine_cfg and m2.subsets == 3 and m2.hinge_probe == m.hinge_probe
     # a probe fitted on other (older) door features: dropped with a warning naming the fix, not misapplied
     m.hinge_probe = {k: v for k, v in m.hinge_probe.items() if k != "features"}
     save_checkpoint(tmp_path / "old_probe.pt", m)
@@ -272,15 +296,28 @@ def test_checkpoint_carries_the_post_steps(tmp_path):
     del obj["post"]
     torch.save(obj, tmp_path / "old.pt")
     m3, _ = load_checkpoint(tmp_path / "old.pt")
-    assert m3.post_cfg == PostConfig() and m3.hinge_probe is None
-    obj["post"] = {"config": {"flatness_scal": 1.0}}
-    torch.save(obj, tmp_path / "bad.pt")
-    with pytest.raises(ToolkitError, match="post-step settings"):
-        load_checkpoint(tmp_path / "bad.pt")
+    assert m3.refine_cfg == RefineConfig() and m3.subsets == 4 and m3.hinge_probe is None
+    # saved before the refiner: its post-step class lists and switches become the same rules
+    obj["post"] = {"config": {"subsets": 2, "flatness_scale": 0.5, "normal_blend": True,
+                              "normal_classes": ["hinge_door", "slider_lid"], "face_classes": ["slider_lid"],
+                              "edge_classes": [], "front_snap": False, "hinge_side": False}}
+    torch.save(obj, tmp_path / "legacy.pt")
+    m5, _ = load_checkpoint(tmp_path / "legacy.pt")
+    table = m5.refine_cfg.rule_table()
+    assert m5.subsets == 2 and m5.refine_cfg.flatness_scale == 0.5
+    assert table["slider_lid"] == {"plane", "face"} and table["hinge_door"] == {"plane", "handle_side"}
+    assert table["slider_drawer"] == {"handle_front"} and table["line_fixed_handle"] == {"mounted"}
+    for post, key in (({"config": {"flatness_scal": 1.0}}, "flatness_scal"), ({"refine": {"robust_k": -1.0}}, "robust_k"),
+                      ({"refine": {}, "subsets": 0}, "post.subsets")):
+        obj["post"] = post
+        torch.save(obj, tmp_path / "bad.pt")
+        with pytest.raises(ToolkitError, match=f"inference settings|{key}") as e:
+            load_checkpoint(tmp_path / "bad.pt")
+        assert key in str(e.value)
 
 
 def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
-    """`model calibrate` gives a trained checkpoint the default post-steps and a probe fitted on its
+    """`model calibrate` gives a trained checkpoint the default refiner and a probe fitted on its
     training set; a set with too few doors is refused naming the file, the checkpoint untouched."""
     from typer.testing import CliRunner
 
@@ -292,7 +329,7 @@ def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
 
     torch.manual_seed(0)
     m = SAFAG(TINY)
-    m.post_cfg = PostConfig(flatness_scale=9.0)
+    m.refine_cfg = RefineConfig(flatness_scale=9.0)
     save_checkpoint(tmp_path / "m.pt", m)
     door = get_class("hinge_door").id - 1
     clouds = [_door_cloud(s % 2 == 0, s) for s in range(24)]
@@ -308,7 +345,7 @@ def test_calibrate_fits_the_probe_into_a_checkpoint(tmp_path):
     r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "doors.npz")])
     assert r.exit_code == 0, r.output
     m2, _ = load_checkpoint(tmp_path / "m.pt")
-    assert m2.post_cfg == PostConfig() and m2.hinge_probe["n_train"] == 24
+    assert m2.refine_cfg == RefineConfig() and m2.hinge_probe["n_train"] == 24
     # the probe set beside the training set (as `model data` writes it) adds its doors
     save_npz(tmp_path / "probe_doors.npz", {"points": pts[:10], "T_cp": T[:10], "cls": np.full(10, door)})
     r = CliRunner().invoke(app, ["model", "calibrate", "--checkpoint", str(tmp_path / "m.pt"), "--data", str(tmp_path / "doors.npz")])
@@ -336,24 +373,19 @@ def test_front_snap_turns_a_drawer_onto_its_front_and_skips_the_floor():
     yaw = Rotation.from_rotvec(R_true[:, 2] * np.radians(25.0)).as_matrix()  # the network's error: 25 deg about z
     R_pred = yaw @ R_true
     p = _drawer(R_true, floor_share=0.3)
-    n, share = dominant_plane(p)
-    assert _angle(n, R_true[:, 0]) < 0.5 and n @ R_true[:, 0] > 0 and share > 0.6
-    R_new = front_snap(R_pred, n, share)
+    n, _, inliers = ransac_plane(p)
+    assert _angle(n, R_true[:, 0]) < 0.5 and n @ R_true[:, 0] > 0 and inliers.mean() > 0.6
     # x lands on the front's normal; the turn is about z, which stays where it was
-    assert geodesic_angle_deg(R_new, R_true) < 0.5
-    # the same through refine_poses, for the drawer class only
-    T = np.stack([np.eye(4)] * 2)
-    T[:, :3, :3] = R_pred
-    out = refine_poses(T, [p, p], ["slider_drawer", "hinge_knob"], PostConfig(normal_blend=False))
+    front_only = _only("slider_drawer:front")
+    out = refine_poses(_posed(R_pred), [p], ["slider_drawer"], front_only)
     assert geodesic_angle_deg(out[0, :3, :3], R_true) < 0.5
-    assert np.allclose(out[1], T[1])
     # a mostly-floor cloud: RANSAC finds the floor, whose normal is the pose's z, and the step stays out
     q = _drawer(R_true, floor_share=0.75, seed=1)
-    n2, share2 = dominant_plane(q)
-    assert _angle(n2, R_true[:, 2]) < 1.0
-    assert np.allclose(front_snap(R_pred, n2, share2), R_pred)
-    # too small a plane: left alone
-    assert np.allclose(front_snap(R_pred, n, 0.1), R_pred)
+    assert _angle(ransac_plane(q)[0], R_true[:, 2]) < 1.0
+    assert np.allclose(refine_poses(_posed(R_pred), [q], ["slider_drawer"], front_only)[0, :3, :3], R_pred)
+    # too small a plane for front_min_inliers: left alone
+    strict = RefineConfig(front_min_inliers=0.95, rules=("slider_drawer:front",))
+    assert np.allclose(refine_poses(_posed(R_pred), [p], ["slider_drawer"], strict)[0, :3, :3], R_pred)
 
 
 def _about(R, axis, deg):
@@ -385,11 +417,10 @@ def test_refine_poses_edge_step_on_its_classes_and_a_drawer_s_front_only():
     p = _drawer(R_true, floor_share=0.3)
     T = np.stack([np.eye(4)] * 2)
     T[:, :3, :3] = _about(R_true, 0, 20.0)  # x right, the front's edges 20 deg off
-    cfg = PostConfig(normal_blend=False, edge_classes=("slider_drawer",))
-    out = refine_poses(T, [p, p], ["slider_drawer", "hinge_knob"], cfg)
+    out = refine_poses(T, [p, p], ["slider_drawer", "hinge_knob"], _only("slider_drawer:front+outline"))
     assert geodesic_angle_deg(out[0, :3, :3], R_true) < 1.0  # on the front's points: the tray floor is left out
-    assert np.allclose(out[1], T[1])  # not one of edge_classes
-    without = PostConfig(normal_blend=False, edge_classes=())
+    assert np.allclose(out[1], T[1])  # the knob's rules hold no outline
+    without = _only("slider_drawer:front")
     assert geodesic_angle_deg(refine_poses(T[:1], [p], ["slider_drawer"], without)[0, :3, :3], R_true) > 19
-    with pytest.raises(ToolkitError):
-        PostConfig(edge_classes=("drawer",))
+    # a drawer's outline needs its front's points: without the front plane there is none to read
+    assert np.allclose(refine_poses(T[:1], [p], ["slider_drawer"], _only("slider_drawer:outline"))[0], T[0])
