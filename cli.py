@@ -570,6 +570,7 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
              model: Optional[bool] = typer.Option(None, "--model/--no-model", help="Score SAFAG and SAFAG + refiner too (default: only without --predictions)"),
              out: Optional[Path] = typer.Option(None, help="Output folder (default: SESSION/eval)"),
              config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings"),
+             refine_config: Optional[Path] = typer.Option(None, help="JSON overriding the checkpoint's refiner settings (RefineConfig, docs/model.md)"),
              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Score named methods side by side against the labels: SAFAG and SAFAG + refiner on the oracle
     segmentation, and/or --predictions files; write scores.json and report.html."""
@@ -578,7 +579,7 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
 
     cfg = _load_config(evaluation.EvalConfig, config)
     scores = evaluation.run(session, cfg, checkpoint=checkpoint, predictions=predictions or (), model=model,
-                            out_dir=out, progress=_tqdm_progress)
+                            out_dir=out, refine_config=refine_config, progress=_tqdm_progress)
     _print_scores(scores)
     typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
 

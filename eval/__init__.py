@@ -17,7 +17,7 @@ from core.config import config_dict
 from core.errors import ToolkitError
 from core.formats import (Session, check_against_labels, load_labels, mask_path, part_size_m, read_mask,
                           read_predictions, write_predictions)
-from core.io import StagedOutputs, write_json_atomic, write_text_atomic
+from core.io import StagedOutputs, read_json, write_json_atomic, write_text_atomic
 from core.lock import writes_session
 
 from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
@@ -136,6 +136,30 @@ EVAL_OUTPUTS = ("predictions.json", "predictions_network.json", "scores.json", "
 REFINED = " + refiner"
 
 
+def _refine_overrides(path) -> dict:
+    """The refiner settings a JSON file overrides, checked against RefineConfig before any model runs."""
+    if path is None:
+        return {}
+    from core.config import checked_config
+    from safag.refine import RefineConfig
+
+    raw = read_json(path, "refiner config")
+    if not isinstance(raw, dict):
+        raise ToolkitError(f"{path}: a refiner config must hold a JSON object of setting -> value")
+    checked = checked_config(RefineConfig, raw, str(path))  # every key and value checked, naming the file
+    return {k: getattr(checked, k) for k in raw}
+
+
+def _refine_settings(predictor, overrides: dict, path):
+    """The checkpoint's refiner settings with ``overrides`` applied."""
+    if not overrides:
+        return predictor.refine_cfg
+    from core.config import checked_config
+    from safag.refine import RefineConfig
+
+    return checked_config(RefineConfig, {**config_dict(predictor.refine_cfg), **overrides}, str(path))
+
+
 def _method_scores(name: str, source: dict, labels: dict, preds: dict) -> dict:
     rows, missing = score_frames(labels, preds)
     return {"name": name, **source, "summary": summarize_scores(rows, missing), "frames": rows, "missing": missing,
@@ -144,7 +168,7 @@ def _method_scores(name: str, source: dict, labels: dict, preds: dict) -> dict:
 
 @writes_session
 def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=(), model: bool | None = None,
-        out_dir=None, progress=None) -> dict:
+        out_dir=None, refine_config=None, progress=None) -> dict:
     """Score named methods against the labels: the bundled model (or ``checkpoint``) as "SAFAG (...)"
     and "SAFAG (...) + refiner" when ``model`` (None: when no ``predictions`` file is given), and each
     ``predictions`` file (a path or several) under its own method name.
@@ -153,7 +177,8 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     are the last method's, the headline), OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and,
     for the model, OUT/predictions.json (refined) and OUT/predictions_network.json. Every input is
     checked before anything is written; the outputs are staged and swapped in together, under the
-    session lock. Returns the scores."""
+    session lock. ``refine_config``: a JSON file overriding the checkpoint's refiner settings
+    (safag/refine RefineConfig). Returns the scores."""
     from .report import build_report_html
 
     files = [predictions] if isinstance(predictions, (str, Path)) else list(predictions or ())
@@ -164,6 +189,7 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     _check_out_dir(out, "--out" if out_dir else None)  # before the model runs: its work would be lost at the write
     if checkpoint is not None and not Path(checkpoint).is_file():
         raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+    overrides = _refine_overrides(refine_config)
     indices = [int(f["index"]) for f in session.frames]
     loaded = []
     for path in files:  # all checked before the model runs
@@ -179,11 +205,13 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
         items, skipped = oracle_segmentation(session, labels, cfg, progress)
     model_preds = {}
     if model:
-        from safag.predictor import predict_scene
+        from safag.predictor import load_predictor, method_name, predict_scene
 
-        model_preds, records, predictor = predict_scene(items, checkpoint, cfg.model_subsets, cfg.batch_size,
-                                                        progress=progress)
-        refiner = {"config": config_dict(predictor.refine_cfg), "records": records}
+        predictor = load_predictor(checkpoint, cfg.model_subsets)
+        refine_cfg = _refine_settings(predictor, overrides, refine_config)
+        model_preds, records = predict_scene(items, predictor, method_name(checkpoint), refine_cfg, cfg.batch_size,
+                                             progress)
+        refiner = {"config": config_dict(refine_cfg), "records": records}
         src = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
         methods += [_method_scores(n, src, labels, p) for n, p in model_preds.items()]
     for name, preds, src in loaded:
@@ -192,9 +220,10 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
             from safag.predictor import load_predictor, refine_predictions
 
             predictor = load_predictor(checkpoint)
-            refined, records = refine_predictions(items, preds, predictor.refine_cfg, predictor.hinge_probe)
+            refine_cfg = _refine_settings(predictor, overrides, refine_config)
+            refined, records = refine_predictions(items, preds, refine_cfg, predictor.hinge_probe)
             methods.append(_method_scores(name + REFINED, src, labels, refined))
-            refiner = refiner or {"config": config_dict(predictor.refine_cfg), "records": []}
+            refiner = refiner or {"config": config_dict(refine_cfg), "records": []}
             refiner.setdefault("records_by_method", {})[name + REFINED] = records
     if len({m["name"] for m in methods}) < len(methods):
         raise ToolkitError(f"{files[0]}: its method name is the model's; give the file its own \"method\"")

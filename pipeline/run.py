@@ -152,7 +152,7 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
         return Stage("eval", root / "eval" / ".stamp-eval.json",
                      lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
                      inputs=label_files + sorted((gt / "parts").glob("*.json")) + [ckpt],
-                     outputs=[root / "eval" / "scores.json", root / "eval" / "report.html"],
+                     outputs=[root / "eval" / n for n in ("scores.json", "report.html", "predictions.json", "predictions_network.json")],
                      params={"capture": capture_digest, "checkpoint": portable(ckpt, root), "config": config_dict(cfg["eval"])},
                      root=root)
 

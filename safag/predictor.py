@@ -5,7 +5,6 @@ the scene rules (a handle's host front, a door's handle) apply. Items are {"part
 {part: {index: T_cp (4, 4)}}."""
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -58,13 +57,9 @@ def refine_predictions(items: list[dict], predictions: dict, refine_cfg=None, hi
     return out, [{"part": it["part"], "class": it["class"], "index": it["index"], **rec} for it, rec in zip(have, records)]
 
 
-def predict_scene(items: list[dict], checkpoint=None, model_subsets: int = 0, batch_size: int = 16,
-                  refine_cfg=None, progress=None) -> tuple:
-    """({method name: predictions}: the network alone, then with the refiner; the refiner's records;
-    the model (for refining other methods with its probe))."""
-    model = load_predictor(checkpoint, model_subsets)
-    name = method_name(checkpoint)
+def predict_scene(items: list[dict], model, name: str, refine_cfg=None, batch_size: int = 16, progress=None) -> tuple:
+    """({``name``: the network's predictions, ``name`` + " + refiner": refined with ``refine_cfg``
+    (None: the model's own)}, the refiner's records)."""
     net = network_predictions(model, items, batch_size, progress) if items else {}
-    cfg = replace(model.refine_cfg) if refine_cfg is None else refine_cfg
-    refined, records = refine_predictions(items, net, cfg, model.hinge_probe)
-    return {name: net, f"{name} + refiner": refined}, records, model
+    refined, records = refine_predictions(items, net, refine_cfg or model.refine_cfg, model.hinge_probe)
+    return {name: net, f"{name} + refiner": refined}, records

@@ -119,6 +119,8 @@ def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpo
     # a turn about x of a drawer (no symmetry) is that angle; arccos near 7 deg is good to ~1e-6
     assert by["labels turned 7 deg"]["rot_err_deg"] == pytest.approx(7.0, abs=1e-4)
     assert s["method"] == "labels turned 7 deg" and s["summary"]["mean_over_classes"] == by["labels turned 7 deg"]
+    # the refiner acts on the random network's drawer poses (its front plane sets x): the two model methods differ
+    assert abs(by["SAFAG (tiny.pt)"]["rot_err_deg"] - by["SAFAG (tiny.pt) + refiner"]["rot_err_deg"]) > 1.0
     # the refiner's record names what set each of its part-frames
     assert {(r["part"], r["index"]) for r in s["refiner"]["records"]} == {("drawer", i) for i in range(3)}
     html = (root / "eval" / "report.html").read_text()
@@ -136,3 +138,26 @@ def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpo
     r = runner.invoke(app, ["eval", str(root), "--predictions", str(exact), "--predictions", str(exact),
                             "--out", str(tmp_path / "dup")])
     assert r.exit_code == 1 and "method name" in r.output and not (tmp_path / "dup").exists()
+
+
+def test_refine_config_overrides_the_checkpoint_s_refiner(tmp_path, tiny_checkpoint):
+    """--refine-config sets the refiner's knobs from a file: with every rule off for the drawer the
+    refined method equals the network's; a wrong key is refused naming the file and the key."""
+    root = tmp_path / "s"
+    make_session(root, n_frames=3, invisible=())
+    off = tmp_path / "off.json"
+    off.write_text(json.dumps({"rules": ["slider_drawer:"]}))
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(off)])
+    assert r.exit_code == 0, r.output
+    s = json.loads((root / "eval" / "scores.json").read_text())
+    net, refined = s["methods"]
+    assert [f["rot_err_deg"] for f in net["frames"]] == [f["rot_err_deg"] for f in refined["frames"]]
+    assert s["refiner"]["config"]["rules"] == ["slider_drawer:"]
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(off)[:-5] + "x.json"])
+    assert r.exit_code == 1 and "offx.json" in r.output
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"flatness_scal": 0.5}))
+    before = (root / "eval" / "scores.json").read_bytes()
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(bad)])
+    assert r.exit_code == 1 and "bad.json [flatness_scal]" in r.output
+    assert (root / "eval" / "scores.json").read_bytes() == before  # nothing written

@@ -10,7 +10,8 @@ the network's rotation in three fixed steps, each set by the strongest measureme
 2. **In-plane angle** about that axis: a mounted bar's long direction in its front, else the edges
    of the smallest rectangle around the front's points ("outline"; a drawer's front points only).
 3. **Hinge side** (pi about z): the handle seen on the door, which sits at its free edge
-   ("handle_side"), else the hinge probe ("hinge").
+   ("handle_side"), else the hinge probe ("hinge"), which votes on the side the network chose (the
+   turns of step 1 can carry y far when the network put the face on the wrong axis).
 
 Each step reads the rotation the previous one left. The translation is kept. Pure functions."""
 from __future__ import annotations
@@ -106,8 +107,9 @@ def in_plane_step(R: np.ndarray, m: PartMeasurements, cfg: RefineConfig) -> tupl
     return edge_snap(R, pts, a, cfg.edge_max_turn_deg), "outline"
 
 
-def side_step(T: np.ndarray, m: PartMeasurements, cfg: RefineConfig) -> tuple:
-    """Step 3: (rotation, what decided or None, whether it turned, the deciding handle's batch index)."""
+def side_step(T: np.ndarray, m: PartMeasurements, cfg: RefineConfig, R_net: np.ndarray) -> tuple:
+    """Step 3: (rotation, what decided or None, whether it turned, the deciding handle's batch index);
+    ``R_net`` the network's rotation, whose free edge the probe votes on."""
     R = T[:3, :3]
     if m.handles_c is not None and len(m.handles_c):
         k, turn = handle_side_vote(T, m.points_c, m.handles_c, cfg)
@@ -115,7 +117,7 @@ def side_step(T: np.ndarray, m: PartMeasurements, cfg: RefineConfig) -> tuple:
             return (R @ _TURN_Z if turn else R), "handle", turn, m.handle_parts[k]
     if m.hinge is not None:
         logit, F = m.hinge
-        turn = (R[:, 1] @ F[:, 1] > 0) != (logit > 0)
+        turn = (R_net[:, 1] @ F[:, 1] > 0) != (logit > 0)
         return (R @ _TURN_Z if turn else R), "probe", bool(turn), None
     return R, None, False, None
 
@@ -127,6 +129,6 @@ def solve_part(T_cp: np.ndarray, m: PartMeasurements, cfg: RefineConfig = Refine
     R, front_by = front_axis_step(T[:3, :3], m, cfg)
     R, plane_by = in_plane_step(R, m, cfg)
     T[:3, :3] = R
-    T[:3, :3], side_by, turned, handle = side_step(T, m, cfg)
+    T[:3, :3], side_by, turned, handle = side_step(T, m, cfg, np.asarray(T_cp, float)[:3, :3])
     partner = m.mount.partner if m.mount is not None else handle
     return T, {"front_axis": front_by, "in_plane": plane_by, "side": side_by, "turned": turned, "partner": partner}
