@@ -1,12 +1,12 @@
 """The refiner's solver: one pass over a part's measurements (safag/refine/measure.py) that turns
 the network's rotation in three fixed steps, each set by the strongest measurement it has:
 
-1. **Front axis** (the class's ``front_axis``: z, a drawer's x): the host front a handle stands on
-   ("mounted", "handle_front"), else the part's own largest plane ("front", where it holds enough of
-   the points and is not the tray's floor), else its least-squares plane: snapped where the part is
-   flat ("face": signed towards the camera, or for a class whose symmetry flips z the sign nearest
-   the network's), otherwise blended into the axis nearest the normal by a weight that falls with
-   the cloud's flatness ("plane").
+1. **Front axis** (the class's ``front_axis``: z, a drawer's x): first the least-squares plane,
+   snapped where the part is flat ("face": signed towards the camera, or for a class whose symmetry
+   flips z the sign nearest the network's), otherwise blended into the axis nearest the normal by a
+   weight that falls with the cloud's flatness ("plane"); then, where there is one, the host front a
+   handle stands on ("mounted", "handle_front") or else the part's own largest plane ("front", where
+   it holds enough of the points and lies far from z: not the tray's floor) sets the front axis.
 2. **In-plane angle** about that axis: a mounted bar's long direction in its front, else the edges
    of the smallest rectangle around the front's points ("outline"; a drawer's front points only).
 3. **Hinge side** (pi about z): the handle seen on the door, which sits at its free edge
@@ -68,20 +68,24 @@ def handle_side_vote(T_cp_door: np.ndarray, door_points_c: np.ndarray, handles_c
 
 
 def front_axis_step(R: np.ndarray, m: PartMeasurements, cfg: RefineConfig) -> tuple:
-    """Step 1: (rotation, what set it or None)."""
+    """Step 1: (rotation, what set it or None). The plane (snap or blend) comes first; a host front
+    or a largest plane, where there is one, then sets the front axis from there (the front's guard
+    reads the plane's z, the better estimate)."""
     a = get_class(m.cls).front_axis
+    by = None
+    if m.plane is not None:
+        n, flatness = m.plane
+        if "face" in m.rules and flatness < cfg.face_flatness:
+            R, by = face_snap(R, n, m.points_c.mean(0), flips_z(m.cls)), "face"
+        else:
+            R, by = blend_toward_normal(R, n, flatness, cfg), "plane"
     if m.mount is not None:
         return axis_onto(R, a, m.mount.front.normal_c), "mount"
     f = m.front
     if f is not None and f.share >= cfg.front_min_inliers and R[:, a] @ f.normal_c >= -0.999 \
             and np.degrees(np.arccos(min(1.0, abs(float(f.normal_c @ R[:, 2]))))) > cfg.front_guard_deg:
         return smallest_rotation(R[:, a], f.normal_c) @ R, "front"
-    if m.plane is not None:
-        n, flatness = m.plane
-        if "face" in m.rules and flatness < cfg.face_flatness:
-            return face_snap(R, n, m.points_c.mean(0), flips_z(m.cls)), "face"
-        return blend_toward_normal(R, n, flatness, cfg), "plane"
-    return R, None
+    return R, by
 
 
 def in_plane_step(R: np.ndarray, m: PartMeasurements, cfg: RefineConfig) -> tuple:
