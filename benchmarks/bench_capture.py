@@ -9,14 +9,12 @@ tote's real images upscaled. Run: .venv/bin/python benchmarks/bench_capture.py [
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import peak_rss_mb, write_result  # noqa: E402  (sets sys.path)
+from benchmarks.common import peak_rss_mb, write_result
 
 from core.errors import ToolkitError
 from core.io import write_json_atomic

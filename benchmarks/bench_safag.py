@@ -13,12 +13,10 @@ Needs the test sets (`python cli.py model data`). Results: benchmarks/results/sa
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
 

@@ -48,6 +48,8 @@ def fake_stages(monkeypatch):
         write(root / "eval" / "scores.json", {"summary": {"per_class": {}, "mean_over_classes": {}, "overall": {"n": 0}},
                                               "method": "fake", "skipped": []})
         write(root / "eval" / "report.html", {})
+        for name in ("predictions.json", "predictions_network.json"):  # the model's poses (eval's outputs)
+            write(root / "eval" / name, {})
 
     monkeypatch.setattr(recon, "run", fake_recon)
     monkeypatch.setattr(gt_tools, "run_object", fake_object)
