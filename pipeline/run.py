@@ -15,7 +15,7 @@ from core.gapart import get_class
 from core.lock import session_lock
 from core.formats import Session
 
-from .stamps import Stage, json_digest, portable, run_stages
+from .stamps import Stage, code_digest, json_digest, portable, run_stages
 
 PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
 
@@ -95,6 +95,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
     capture = [s.json_path] + [root / f[k] for f in s.frames for k in ("color", "depth")]
     capture_digest = json_digest({k: s.data.get(k) for k in ("depth_camera", "color_camera", "T_kc", "frames")})
     recon_out = [root / "recon" / "trajectory.json", root / "recon" / "mesh.ply"]
+    code = {"recon": code_digest("core", "recon"), "gt": code_digest("core", "recon", "gt_tools"),
+            "eval": code_digest("core", "eval", "safag")}
     gt = root / "gt"
 
     def bar(desc):
@@ -118,12 +120,12 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
         Stage("recon", root / "recon" / ".stamp-recon.json",
               lambda: recon.run(root, cfg["recon"], progress=recon_progress()),
               inputs=[p for p in capture if p != s.json_path], outputs=recon_out,
-              params={"capture": capture_digest, "config": config_dict(cfg["recon"])}, root=root),
+              params={"capture": capture_digest, "config": config_dict(cfg["recon"]), "code": code["recon"]}, root=root),
         Stage("gt object", gt / ".stamp-object.json",
               lambda: gt_tools.run_object(root, reference, picks, cfg["object"], progress=bar("gt object")),
               inputs=recon_out + [reference] + ([picks] if picks else []), outputs=[gt / "object.json"],
               params={"reference": portable(reference, root), "picks": picks and portable(picks, root),
-                      "config": config_dict(cfg["object"])}, root=root),
+                      "config": config_dict(cfg["object"]), "code": code["gt"]}, root=root),
     ]
     for p in parts:
         needs_object = p.annotation is None  # a mesh or an extract is placed through the object's pose
@@ -133,7 +135,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
                                           picks_path=p.picks, extract=p.extract, cfg=cfg["part"]),
             inputs=p.files() + ([gt / "object.json"] if needs_object else []), outputs=[gt / "parts" / f"{p.name}.json"],
             params={"spec": {k: v if v is None or k in ("name", "cls", "link") else portable(v, root)
-                             for k, v in p.__dict__.items()}, "config": config_dict(cfg["part"])}, root=root))
+                             for k, v in p.__dict__.items()}, "config": config_dict(cfg["part"]), "code": code["gt"]},
+            root=root))
 
     def labels_stage():  # built after the parts ran: it reads every part defined in gt/parts/
         part_files = sorted((gt / "parts").glob("*.json"))
@@ -142,7 +145,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
                      lambda: gt_tools.run_labels(root, cfg["labels"], progress=bar("gt labels")),
                      inputs=[root / "recon" / "trajectory.json", gt / "object.json", reference] + part_files,
                      outputs=[gt / "labels" / f"{n}.json" for n in names],
-                     params={"capture": capture_digest, "config": config_dict(cfg["labels"])}, root=root)
+                     params={"capture": capture_digest, "config": config_dict(cfg["labels"]), "code": code["gt"]},
+                     root=root)
 
     def eval_stage():
         import safag
@@ -153,7 +157,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
                      lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
                      inputs=label_files + sorted((gt / "parts").glob("*.json")) + [ckpt],
                      outputs=[root / "eval" / n for n in ("scores.json", "report.html", "predictions.json", "predictions_network.json")],
-                     params={"capture": capture_digest, "checkpoint": portable(ckpt, root), "config": config_dict(cfg["eval"])},
+                     params={"capture": capture_digest, "checkpoint": portable(ckpt, root), "config": config_dict(cfg["eval"]),
+                             "code": code["eval"]},
                      root=root)
 
     return stages + [labels_stage, eval_stage]

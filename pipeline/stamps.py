@@ -6,7 +6,7 @@ when the stage started. Paths inside the session are recorded relative to it, an
 compared, not modification times, so a moved or copied session is still current. The hash is
 reused while a file's size and mtime are those the stamp saw, so a current stage costs one stat
 per input. A stage is current when its stamp matches and all its outputs
-exist. A stage that runs rewrites its outputs, so every stage that reads them sees changed inputs
+exist; the settings include a digest of the stage's own code (``code_digest``). A stage that runs rewrites its outputs, so every stage that reads them sees changed inputs
 and runs too: the chain redoes itself from the first change on.
 """
 from __future__ import annotations
@@ -26,6 +26,19 @@ def _sha256(path: Path) -> str:
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
+    return h.hexdigest()
+
+
+CODE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def code_digest(*packages: str) -> str:
+    """SHA-256 of the Python source of ``packages`` (folders under the repository root): a stage
+    whose code changed is not current, even where its inputs and settings are."""
+    h = hashlib.sha256()
+    for pkg in packages:
+        for f in sorted((CODE_ROOT / pkg).rglob("*.py")):
+            h.update(str(f.relative_to(CODE_ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
 

@@ -69,7 +69,7 @@ def later(path, text=None):
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
 
 
-def test_run_skips_current_stages_and_redoes_what_changed(tmp_path, fake_stages):
+def test_run_skips_current_stages_and_redoes_what_changed(tmp_path, fake_stages, monkeypatch):
     root = tmp_path / "s"
     make_session(root, n_frames=3)
     (root / "reference").mkdir()
@@ -92,6 +92,15 @@ def test_run_skips_current_stages_and_redoes_what_changed(tmp_path, fake_stages)
     assert go()[0] == everything
     calls, out = go()
     assert calls == [] and sum(l.endswith(" current") for l in out.splitlines()) == 6  # nothing redone
+    # the evaluator's code changed (a digest of eval/, safag/, core/): eval redoes, nothing before it
+    import pipeline.run as pipeline_run
+
+    digest = pipeline_run.code_digest
+    with monkeypatch.context() as m:
+        m.setattr(pipeline_run, "code_digest", lambda *pkgs: digest(*pkgs) + ("x" if "eval" in pkgs else ""))
+        assert go()[0] == ["eval"]
+        assert go()[0] == []
+    assert go()[0] == ["eval"]  # and back
     later(root / "depth" / "000001.png")
     # a captured frame changed: everything that depends on it redoes (not the annotation's box)
     assert go()[0] == ["recon", "object", "part knob", "labels", "eval"]

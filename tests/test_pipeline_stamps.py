@@ -93,3 +93,19 @@ def test_a_copied_or_moved_folder_stays_current(tmp_path):
     assert ran(run_stages(stages(moved))) == []
     (moved / "src.txt").write_text("changed")
     assert ran(run_stages(stages(moved))) == ["a", "b"]
+
+
+def test_code_digest_follows_the_source(tmp_path, monkeypatch):
+    """The digest changes with a source file's content or name and ignores non-Python files."""
+    import pipeline.stamps as stamps
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    monkeypatch.setattr(stamps, "CODE_ROOT", tmp_path)
+    d0 = stamps.code_digest("pkg")
+    (tmp_path / "pkg" / "notes.txt").write_text("not code")
+    assert stamps.code_digest("pkg") == d0
+    (tmp_path / "pkg" / "a.py").write_text("x = 2\n")
+    d1 = stamps.code_digest("pkg")
+    (tmp_path / "pkg" / "a.py").rename(tmp_path / "pkg" / "b.py")
+    assert len({d0, d1, stamps.code_digest("pkg")}) == 3
