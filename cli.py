@@ -19,9 +19,11 @@ capture_app = typer.Typer(no_args_is_help=True, help="Capture RGB-D sessions (Re
 import_app = typer.Typer(no_args_is_help=True, help="Import other RGB-D layouts as a session.")
 gt_app = typer.Typer(no_args_is_help=True, help="Ground truth: object pose, parts, per-frame labels.")
 model_app = typer.Typer(no_args_is_help=True, help="The SAFAG pose model: train and test.")
+export_app = typer.Typer(no_args_is_help=True, help="Export labelled sessions as a dataset of another format.")
 app.add_typer(capture_app, name="capture")
 capture_app.add_typer(import_app, name="import")
 app.add_typer(gt_app, name="gt")
+gt_app.add_typer(export_app, name="export")
 app.add_typer(model_app, name="model")
 
 
@@ -368,6 +370,27 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
     typer.echo(f"{out['frames']} frames in {out['time_s']:.1f} s; BOP export in {session / 'gt' / 'bop'}")
     for r in out.get("tracking_poor", []):
         typer.secho(f"warning: every label is flagged: {r}", fg=typer.colors.YELLOW, err=True)
+
+
+@export_app.command("bop")
+@user_errors
+def gt_export_bop(out: Path = typer.Argument(..., help="dataset folder to write (new, empty, or an earlier export)"),
+                  sessions: List[Path] = typer.Argument(..., help="labelled session folders, one BOP scene each"),
+                  split: str = typer.Option("test", "--split", help="BOP split folder: test, val, train, ..."),
+                  wait: bool = typer.Option(False, "--wait", help="if another export writes beside OUT, wait for it")):
+    """One BOP dataset of every part of SESSIONs -> OUT/models/, OUT/SPLIT/NNNNNN/ (docs/bop.md)."""
+    _wait_for_lock(wait)
+    from gt_tools.export import export_bop
+
+    res = export_bop(out, sessions, split, progress=_gt_bar("bop"))
+    for sc in res["scenes"]:
+        typer.echo(f"scene {sc['scene_id']:06d} <- {sc['session']}: {sc['images']} images, {sc['instances']} "
+                   f"instances, {sc['flagged_images']} images with a flagged label")
+    typer.echo(f"{out}: {len(res['scenes'])} scenes, {res['objects']} objects in {res['split']}/ "
+               f"({res['time_s']:.1f} s)")
+    if res["box_models"]:
+        typer.secho(f"note: objects {', '.join(res['box_models'])} have no mesh of their own: their models are their "
+                    "boxes (dataset_info.json)", fg=typer.colors.YELLOW, err=True)
 
 
 @gt_app.command("pick")
