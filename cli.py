@@ -273,6 +273,44 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
     _warn_tracking(s["tracking"])
 
 
+@app.command("recon-check")
+@user_errors
+def recon_check_cmd(session: Path = typer.Argument(..., help="session folder with recon/ and ground-truth poses"),
+                    delta: int = typer.Option(1, "--delta", min=1, help="RPE frame delta (frames)"),
+                    wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
+    """Compare recon's trajectory with the session's ground-truth poses (ATE, RPE): writes
+    SESSION/recon/check/ (estimate.tum, groundtruth.tum, check.json)."""
+    _wait_for_lock(wait)
+    from recon.check import run
+
+    c = run(session, delta)
+    f, a, r = c["frames"], c["ate"], c["rpe"]
+    typer.echo(f"compared {f['compared']} of {f['session']} frames ({len(f['dropped'])} dropped by recon, "
+               f"{len(f['missing'])} missing from trajectory.json)")
+    for what, key in (("dropped by recon", "dropped"), ("missing from trajectory.json", "missing")):
+        if f[key]:
+            typer.echo(f"{what}: {_frame_list(f[key])}")
+    typer.echo(f"ATE (rigid SE(3) alignment, no scale): RMSE {a['rmse_mm']:.2f} mm, mean {a['mean_mm']:.2f}, "
+               f"median {a['median_mm']:.2f}, max {a['max_mm']:.2f} mm")
+    if r["pairs"]:
+        t, q = r["translation"], r["rotation"]
+        typer.echo(f"RPE (delta {_frames(r['delta_frames'])}, {r['pairs']} pairs, {r['skipped_pairs']} skipped over lost "
+                   f"frames): translation RMSE {t['rmse_mm']:.2f} mm, mean {t['mean_mm']:.2f}, median "
+                   f"{t['median_mm']:.2f}, max {t['max_mm']:.2f} mm; rotation RMSE {q['rmse_deg']:.3f} deg, mean "
+                   f"{q['mean_deg']:.3f}, median {q['median_deg']:.3f}, max {q['max_deg']:.3f} deg")
+    else:
+        typer.echo(f"RPE (delta {_frames(r['delta_frames'])}): no pair of frames both with poses "
+                   f"({r['skipped_pairs']} skipped over lost frames)")
+    st = c["settings"]
+    typer.echo("TUM time stamps: " + ("session.json frames' stamp_s" if st["stamps_note"] is None
+                                      else f"frame index ({st['stamps_note']})"))
+    typer.echo(f"-> {c['out']} (estimate.tum, groundtruth.tum, check.json)")
+
+
+def _frames(n: int) -> str:
+    return f"{n} frame" if n == 1 else f"{n} frames"
+
+
 def _frame_list(indices: list, most: int = 12) -> str:
     shown = ", ".join(str(i) for i in indices[:most])
     return shown + (f" ... ({len(indices)} in all)" if len(indices) > most else "")

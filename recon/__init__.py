@@ -149,7 +149,8 @@ def tracking_quality(s: Session, tracks, poses, cfg: ReconConfig) -> dict:
             "dropped_frames": dropped, "stamps_backwards": backwards}
 
 
-RECON_OUTPUTS = ("recon/trajectory.json", "recon/mesh.ply", "recon/last_failure")
+# recon/check (recon-check's outputs) describes one trajectory: a new run removes it with the old one
+RECON_OUTPUTS = ("recon/trajectory.json", "recon/mesh.ply", "recon/last_failure", "recon/check")
 
 
 @writes_session

@@ -1,4 +1,5 @@
-"""Scoring a reconstruction against known truth (benchmarks and tests only; recon never calls it)."""
+"""Scoring a reconstruction against known truth (benchmarks, tests and `recon-check`; the recon stage never
+calls it)."""
 from __future__ import annotations
 
 import numpy as np
