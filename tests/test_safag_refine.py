@@ -266,8 +266,9 @@ def test_refine_poses_reads_at_most_max_points():
     T[0, :3, :3] = Rotation.from_rotvec([np.radians(4.0), 0, 0]).as_matrix() @ R_true
     thin = refine_poses(T, [p], ["slider_lid"], RefineConfig())
     full = refine_poses(T, [p], ["slider_lid"], RefineConfig(max_points=len(p)))
-    # 2 mm noise over a 10 cm disc: 4096 points pin the normal to ~0.05 deg, all 30000 to ~0.02
-    assert geodesic_angle_deg(thin[0, :3, :3], full[0, :3, :3]) < 0.2
+    # 2 mm noise over a 10 cm disc: 4096 points pin the normal to ~0.05 deg, all 30000 to ~0.02 (the
+    # lid's axis z: a disc's outline gives no in-plane angle, and the class is symmetric about z)
+    assert _angle(thin[0, :3, 2], full[0, :3, 2]) < 0.2
     assert _angle(thin[0, :3, 2], R_true[:, 2]) < 0.3
     with pytest.raises(ToolkitError, match=r"\[max_points\]"):
         checked_config(RefineConfig, {"max_points": 0}, "refine.json")

@@ -22,9 +22,9 @@ class RefineConfig:
     robust_iters: int = 2              # plane refits without the points > robust_k MADs off the plane
     robust_k: PositiveFloat = 2.5      # that cut, in MADs
     flatness_scale: PositiveFloat = 0.6  # plane: flatness s3/s2 at which the normal gets half the weight
-    flatness_power: PositiveFloat = 2.0  # plane: how fast that weight falls with the flatness
-    max_angle_deg: float = 30.0        # plane: a normal further than this from every axis is ignored
-    face_flatness: float = 0.3         # face: snap instead of blend below this flatness (0: never)
+    flatness_power: PositiveFloat = 1.0  # plane: how fast that weight falls with the flatness
+    max_angle_deg: float = 45.0        # plane: a normal further than this from every axis is ignored
+    face_flatness: float = 0.5         # face: snap instead of blend below this flatness (0: never)
     front_ransac_m: PositiveFloat = 0.004  # front: RANSAC inlier distance (twice the L515's depth noise at 0.5 m)
     front_iterations: PositiveInt = 500    # front: RANSAC iterations
     front_min_inliers: Fraction = 0.3  # front: the plane must hold this share of the points
