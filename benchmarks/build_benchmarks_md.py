@@ -70,8 +70,26 @@ def _measured(d: dict) -> dt.datetime | None:
         return None
 
 
+CODE_SUFFIXES = (".py", ".pt")  # what a result measures: source and model weights, not docs or cards
+
+
+def _code_changed_since(commit: str, paths) -> list:
+    """The code files under ``paths`` that differ between ``commit`` and HEAD (None: unknown commit)."""
+    out = subprocess.run(["git", "-C", str(REPO), "diff", "--name-only", commit, "HEAD", "--", *paths],
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        return None
+    return [f for f in out.stdout.split() if f.endswith(CODE_SUFFIXES)]
+
+
 def staleness(name: str, d: dict) -> str | None:
-    """Why result ``name`` is stale, or None."""
+    """Why result ``name`` is stale, or None: by the code files changed since its commit where it
+    records one, else by the date of the last change to its folders."""
+    if d.get("commit"):
+        changed = _code_changed_since(d["commit"], MEASURES.get(name, []))
+        if changed is not None:
+            return (f"stale: the code it measures changed after it was measured ({', '.join(changed[:3])}"
+                    + (f" and {len(changed) - 3} more" if len(changed) > 3 else "") + ")") if changed else None
     changed, measured = _last_change(MEASURES.get(name, [])), _measured(d)
     if changed and measured and changed > measured:
         return f"stale: the code it measures changed on {changed:%Y-%m-%d %H:%M} UTC, after it was measured"
@@ -103,8 +121,8 @@ def main() -> None:
     data = {p.stem: json.loads(p.read_text()) for p in RESULTS.glob("*.json")}
     parts = ["# Benchmarks\n\nEvery section below was written by the script named in its command line "
              "(`benchmarks/bench_*.py`); this file is assembled by `.venv/bin/python benchmarks/build_benchmarks_md.py`.\n",
-             "## Headline figures\n\n" + headline_table(data) + "\n\n'stale': the code the figure measures changed "
-             "after it was measured (git log of the measured folders); re-run its script.\n"]
+             "## Headline figures\n\n" + headline_table(data) + "\n\n'stale': the code the figure measures (the .py "
+             "files and model weights of its folders) changed after the commit it was measured at; re-run its script.\n"]
     for p in sorted(results, key=key):
         text = p.read_text()
         why = staleness(p.stem, data.get(p.stem, {})) if p.stem in MEASURES else None
