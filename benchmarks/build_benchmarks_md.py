@@ -51,7 +51,7 @@ HEADLINES = [
      lambda d: d["seen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
     ("safag", "SAFAG network + ensemble + refiner (rules), unseen, mean rot (SAFAG protocol)",
      lambda d: d["unseen"]["safag"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83", lambda v: v <= 10.83),
-    ("eval", "eval: SAFAG + scene rules on pipeline labels, mean rot",
+    ("eval", "eval: SAFAG + refiner (rules) on pipeline labels, mean rot",
      lambda d: d["pooled_vs_labels"]["mean_over_classes"]["rot_err_deg"], "deg", "none set", None),
     ("eval", "demo: total time", lambda d: d["demo"]["total_s"], "s", "none set", None),
 ]
