@@ -196,37 +196,39 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
         name, preds = read_predictions(path)
         check_against_labels(path, preds, labels, indices)
         loaded.append((name, preds, {"predictions": str(path)}))
-    names = [n for n, _, _ in loaded]
-    if len(set(names)) < len(names):
-        raise ToolkitError(f"{files[names.index(next(n for n in names if names.count(n) > 1), 1)]}: method name "
-                           "already used by another predictions file; give each file its own \"method\"")
-    items, skipped, refiner, methods = [], [], None, []
-    if model or (cfg.refine_predictions and files):
-        items, skipped = oracle_segmentation(session, labels, cfg, progress)
-    model_preds = {}
-    if model:
-        from safag.predictor import load_predictor, method_name, predict_scene
+    from safag.predictor import method_name
 
+    model_names = [method_name(checkpoint), method_name(checkpoint) + REFINED] if model else []
+    names = model_names + [n for n, _, _ in loaded] + ([n + REFINED for n, _, _ in loaded] if cfg.refine_predictions else [])
+    clash = next((n for n in names if names.count(n) > 1), None)
+    if clash is not None:  # before the model runs: every method needs its own name in scores.json
+        owner = next(str(path) for path, (n, _, _) in zip(files, loaded) if clash in (n, n + REFINED))
+        raise ToolkitError(f"{owner}: method name {clash!r} is already another method's (the model's or another "
+                           "predictions file's); give each file its own \"method\"")
+    items, skipped, refiner, methods, model_preds = [], [], None, [], {}
+    predictor = refine_cfg = None
+    if model or (cfg.refine_predictions and files):
+        from safag.predictor import load_predictor
+
+        items, skipped = oracle_segmentation(session, labels, cfg, progress)
         predictor = load_predictor(checkpoint, cfg.model_subsets)
         refine_cfg = _refine_settings(predictor, overrides, refine_config)
-        model_preds, records = predict_scene(items, predictor, method_name(checkpoint), refine_cfg, cfg.batch_size,
-                                             progress)
-        refiner = {"config": config_dict(refine_cfg), "records": records}
+        refiner = {"config": config_dict(refine_cfg), "records": []}
+    if model:
+        from safag.predictor import predict_scene
+
+        model_preds, refiner["records"] = predict_scene(items, predictor, model_names[0], refine_cfg, cfg.batch_size,
+                                                        progress)
         src = {"checkpoint": str(checkpoint) if checkpoint else "bundled"}
         methods += [_method_scores(n, src, labels, p) for n, p in model_preds.items()]
     for name, preds, src in loaded:
         methods.append(_method_scores(name, src, labels, preds))
         if cfg.refine_predictions:
-            from safag.predictor import load_predictor, refine_predictions
+            from safag.predictor import refine_predictions
 
-            predictor = load_predictor(checkpoint)
-            refine_cfg = _refine_settings(predictor, overrides, refine_config)
             refined, records = refine_predictions(items, preds, refine_cfg, predictor.hinge_probe)
             methods.append(_method_scores(name + REFINED, src, labels, refined))
-            refiner = refiner or {"config": config_dict(refine_cfg), "records": []}
             refiner.setdefault("records_by_method", {})[name + REFINED] = records
-    if len({m["name"] for m in methods}) < len(methods):
-        raise ToolkitError(f"{files[0]}: its method name is the model's; give the file its own \"method\"")
     head = methods[-1]
     gallery = render_gallery(session, labels, head["predictions"], head["frames"], cfg)
     methods = [{k: v for k, v in m.items() if k != "predictions"} for m in methods]
