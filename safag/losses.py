@@ -132,9 +132,15 @@ def translation_loss(t_pred, t_gt, scale) -> torch.Tensor:
     return F.smooth_l1_loss(t_pred / scale[:, None], t_gt / scale[:, None], reduction="none", beta=0.05).sum(-1)
 
 
-def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int) -> tuple:
+def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int, batch_cls=None) -> tuple:
     """The training objective. pts_c (B,N,3), R_gt (B,3,3), t_gt (B,3), cls_idx (B,).
-    Returns (scalar loss, dict of float parts for the log)."""
+    Returns (scalar loss, dict of float parts for the log).
+
+    Every term is a mean over the batch's samples but two: the axis warm-up and the mirror Chamfer term
+    average over the batch's axis or mirror samples only. ``batch_cls`` (B_global,): the classes of the
+    whole global batch when this call sees one rank's share of it (DDP, safag/distributed.py); those two
+    terms are then this share's sum over the global batch's count, times the number of shares, so the
+    mean over ranks (DDP's gradient average, the logged parts') is exactly the global batch's term."""
     from .net import CLASS_SYM
 
     sym = CLASS_SYM.to(cls_idx.device)[cls_idx]
@@ -160,9 +166,14 @@ def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int) -> t
     l_div = diversity_loss(out["q_raw"]).mean()
     l_t = translation_loss(out["t_cp"], t_gt, scale)
     is_axis, is_mirror = (sym == 1).float(), (sym == 2).float()
-    l_axis = (F.cross_entropy(out["axis_logits"], best_axis, reduction="none") * is_axis).sum() / is_axis.sum().clamp(min=1) \
+    if batch_cls is None:
+        n_axis, n_mirror = is_axis.sum().clamp(min=1), is_mirror.sum().clamp(min=1)
+    else:  # one rank's share: the global batch's counts, per share
+        sym_all, shares = CLASS_SYM.to(cls_idx.device)[batch_cls], len(batch_cls) / B
+        n_axis, n_mirror = ((sym_all == c).float().sum().clamp(min=1) / shares for c in (1, 2))
+    l_axis = (F.cross_entropy(out["axis_logits"], best_axis, reduction="none") * is_axis).sum() / n_axis \
         if warm else torch.zeros((), device=R_gt.device)
-    l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / is_mirror.sum().clamp(min=1) if cfg.symmetry_aware else torch.zeros((), device=R_gt.device)
+    l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / n_mirror if cfg.symmetry_aware else torch.zeros((), device=R_gt.device)
     loss = (l_rot.mean() + tcfg.w_wta * l_wta.mean() + tcfg.w_score * l_score + tcfg.w_expect * l_expect.mean()
             + tcfg.w_div * l_div
             + tcfg.w_trans * l_t.mean() + l_axis + tcfg.w_chamfer * l_ch)

@@ -4,6 +4,9 @@ OUT/config.json       resolved SafagConfig + TrainConfig + data path (written be
 OUT/last.pt           training checkpoint (weights, optimiser, step, RNG), every ckpt_every steps
 OUT/safag.pt          final weights + config (what `model test` and safag.load_model read)
 OUT/train_log.jsonl   one line per log_every steps: step, time, loss parts
+
+Under torchrun (several processes, GPUs or nodes; docs/model.md) each rank trains its share of every global
+batch through DistributedDataParallel; rank 0 alone reads and writes OUT/ (safag/distributed.py).
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from core.config import config_dict
 from core.errors import ToolkitError
 from core.io import write_json_atomic, write_text_atomic
 
+from . import distributed
 from .checkpoint import NEWER_SWITCHES, float_state_dict, read_checkpoint, save_checkpoint, saved_config
 from .config import SafagConfig, TrainConfig
 from .data import load_npz
@@ -25,11 +29,18 @@ from .losses import total_loss
 from .net import SAFAG
 
 
-def batch_tensors(data: dict, idx: np.ndarray, n_points: int, rng: np.random.Generator, device="cpu"):
-    """Points (B, n_points, 3) (a random subset of each stored sample), R (B,3,3), t (B,3), cls (B,)."""
-    pts = data["points"][idx]
-    sel = np.stack([rng.choice(pts.shape[1], n_points, replace=pts.shape[1] < n_points) for _ in idx])
-    pts = np.take_along_axis(pts, sel[..., None], axis=1)
+is_main_process = distributed.is_main_process  # rank 0 or the only process (the CLI's progress bar)
+
+
+def batch_tensors(data: dict, idx: np.ndarray, n_points: int, rng: np.random.Generator, device="cpu",
+                  share: slice = slice(None)):
+    """Points (B, n_points, 3) (a random subset of each stored sample), R (B,3,3), t (B,3), cls (B,) of the
+    samples ``idx[share]``. The subsets are drawn for all of ``idx`` whatever ``share``, so every rank's
+    ``rng`` stays the one process's."""
+    sel = np.stack([rng.choice(data["points"].shape[1], n_points, replace=data["points"].shape[1] < n_points)
+                    for _ in idx])[share]
+    idx = idx[share]
+    pts = np.take_along_axis(data["points"][idx], sel[..., None], axis=1)
     T = data["T_cp"][idx]
     f = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=device)
     return f(pts), f(T[:, :3, :3]), f(T[:, :3, 3]), f(data["cls"][idx], torch.int64)
@@ -49,13 +60,23 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     ``cfg``'s (settings that only change training, such as ``fixed_noise``, may differ).
 
     ``progress(step, total, parts)`` is called after every step. Stops early (after saving) when
-    ``time_limit_s`` has passed. Returns a summary dict."""
-    out = Path(out_dir)
+    ``time_limit_s`` has passed. Returns a summary dict.
+
+    Under torchrun (WORLD_SIZE > 1) every rank draws the same global batch of ``tcfg.batch_size``
+    samples from the same seeded stream and trains its share of it (distributed.rank_slice); the loss
+    parts are the means over ranks (the global batch's), on every rank; rank 0 alone reads OUT/ and
+    ``init`` and writes OUT/; rank 0's ``time_limit_s`` clock decides the early stop for all."""
     if device == "cuda" and not torch.cuda.is_available():
         raise ToolkitError("--device cuda: no CUDA device is available here; use --device cpu")
-    torch.set_num_threads(tcfg.threads)
-    data = load_npz(data_path)
+    with distributed.process_group(device) as world:
+        return _run(world, Path(out_dir), data_path, cfg, tcfg, resume, progress, time_limit_s, init)
+
+
+def _starting_point(out: Path, cfg: SafagConfig, tcfg: TrainConfig, resume: bool, init) -> tuple:
+    """What OUT/ (and ``init``) say the run starts from: (cfg, tcfg, training checkpoint or None,
+    config.json or None, --init weights or None); a folder holding a run without ``resume`` is refused."""
     last = out / "last.pt"
+    ck = saved = None
     if resume:
         ck = read_checkpoint(last)
         saved = json.loads((out / "config.json").read_text())
@@ -64,15 +85,28 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
     elif last.exists():
         raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
     init_sd = _init_weights(init, cfg) if init is not None and not resume else None
-    out.mkdir(parents=True, exist_ok=True)
+    return cfg, tcfg, ck, saved, init_sd
+
+
+def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s, init) -> dict:
+    """``run`` as this process of ``world`` (distributed.World: one process, or one rank under torchrun)."""
+    device = world.device
+    torch.set_num_threads(tcfg.threads)
+    data = load_npz(data_path)
+    last = out / "last.pt"
+    cfg, tcfg, ck, saved, init_sd = distributed.from_rank0(lambda: _starting_point(out, cfg, tcfg, resume, init),
+                                                           world)
+    share = distributed.rank_slice(tcfg.batch_size, world)  # refused here, before anything is written
     if resume:
         init = saved.get("init")  # the run's own start, kept in config.json
     # modules the --init checkpoint predates start silenced (zero output) and may learn at a lower rate
     silenced = saved.get("silenced", []) if resume else [] if init_sd is None else \
         [n for n, sw in MODULE_SWITCH.items() if getattr(cfg, sw) and not any(k.startswith(n + ".") for k in init_sd)]
-    write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
-                                            "data": str(data_path), "n_samples": int(len(data["cls"])),
-                                            "init": None if init is None else str(init), "silenced": silenced})
+    if world.main:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
+                                                "data": str(data_path), "n_samples": int(len(data["cls"])),
+                                                "init": None if init is None else str(init), "silenced": silenced})
     torch.manual_seed(tcfg.seed)
     model = SAFAG(cfg).to(device)
     named = list(model.named_parameters())
@@ -94,17 +128,21 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         rng.bit_generator.state = json.loads(ck["train"]["np_rng"])
         torch.set_rng_state(ck["train"]["torch_rng"])
     model.train()
+    # the ablation without symmetry-aware losses leaves the axis and mirror heads out of the loss
+    net = distributed.data_parallel(model, world, find_unused_parameters=not cfg.symmetry_aware)
     t0 = time.time()
-    log = open(out / "train_log.jsonl", "a")
+    log = open(out / "train_log.jsonl", "a") if world.main else None
 
-    def save_train():
+    def save_train():  # rank 0 only; `model` is the plain module (DDP's .module): what load_model reads
         state = {"optimizer": opt.state_dict(), "step": step, "elapsed_s": elapsed0 + time.time() - t0,
                  "np_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state()}
         save_checkpoint(last, model, train_state=state)
 
-    def save_final():
+    def save_final():  # rank 0 only
         elapsed = elapsed0 + time.time() - t0
         meta = {"steps": step, "train_time_s": round(elapsed, 1), "data": str(data_path), "train": config_dict(tcfg)}
+        if world.distributed:
+            meta["processes"] = world.size
         t_fit = time.time()
         model.hinge_probe = fit_post(data, _probe_set(data_path))
         meta["post_fit_s"] = round(time.time() - t_fit, 1)
@@ -118,34 +156,44 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
             for g in opt.param_groups:
                 g["lr"] = _lr(step, tcfg) * g.get("lr_scale", 1.0)
             idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False, p=p_sample)
-            pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device)
-            outp = model(pts, cls)
-            loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step)
-            if not torch.isfinite(loss):
-                raise ToolkitError(f"training diverged at step {step} (loss {float(loss)}); lower --lr or resume from {last}")
+            pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device, share)
+            outp = net(pts, cls)
+            # a rank's share needs the global batch's classes for its class-averaged terms (losses.total_loss)
+            batch_cls = torch.as_tensor(data["cls"][idx], dtype=torch.int64, device=device) \
+                if world.distributed else None
+            loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step, batch_cls)
+            parts = distributed.mean_over_ranks(parts, world)
+            if not np.isfinite(parts["loss"]):  # the global batch's loss: every rank stops at the same step
+                raise ToolkitError(f"training diverged at step {step} (loss {parts['loss']}); lower --lr or resume from {last}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             step += 1
-            if step % tcfg.log_every == 0 or step == tcfg.steps:
+            if log is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):
                 log.write(json.dumps({"step": step, "time_s": round(elapsed0 + time.time() - t0, 1), **parts}) + "\n")
                 log.flush()
-            if step % tcfg.ckpt_every == 0:
+            if world.main and step % tcfg.ckpt_every == 0:
                 save_train()
             if progress:
                 progress(step, tcfg.steps, parts)
-            if time_limit_s is not None and time.time() - t0 > time_limit_s:
+            if time_limit_s is not None and distributed.rank0_decides(time.time() - t0 > time_limit_s, world):
                 break
     except KeyboardInterrupt:
-        save_train()  # an interrupted run resumes from here ...
-        save_final()  # ... and its weights so far are usable
+        if world.main:
+            with distributed.deaf_to_interrupts(world):
+                save_train()  # an interrupted run resumes from here ...
+                save_final()  # ... and its weights so far are usable
         raise
     finally:
-        log.close()
-    save_train()
-    elapsed = save_final()
-    write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
+        if log is not None:
+            log.close()
+    if world.main:
+        save_train()
+        elapsed = save_final()
+        write_text_atomic(out / "done.txt", f"{step} steps, {elapsed:.0f} s\n")
+    else:
+        elapsed = elapsed0 + time.time() - t0
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
 
 
