@@ -18,6 +18,7 @@ from core.formats import Session
 from .stamps import Stage, code_digest, json_digest, portable, run_stages
 
 PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
+GROUPS = ("recon", "gt", "eval")  # the chain's three steps: recon; gt object, parts and labels; eval
 
 
 @dataclass(frozen=True)
@@ -75,9 +76,29 @@ def parse_part(spec: str, session_dir: Path) -> PartSpec:
     return PartSpec(bits[0], cls, link=kv.get("link"), **paths)
 
 
+def parts_from_annotation(session_dir: Path) -> list[PartSpec]:
+    """One part per GAPart link of the session's reference/link_annotation_gapartnet.json."""
+    from core.io import read_json
+
+    path = Path(session_dir) / "reference" / "link_annotation_gapartnet.json"
+    if not path.is_file():
+        raise ToolkitError(f"{path} not found: give the session's parts (NAME:CLASS[:key=value...])")
+    links = read_json(path, "GAPartNet link annotation")
+    if not isinstance(links, list):
+        raise ToolkitError(f"{path}: expected a list of links (CONVENTIONS.md)")
+    specs = [PartSpec(e["link_name"], get_class(e["category"]).name, annotation=path, link=e["link_name"])
+             for e in links if isinstance(e, dict) and e.get("is_gapart")]
+    if not specs:
+        raise ToolkitError(f"{path}: no link with \"is_gapart\": true")
+    return specs
+
+
 def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], picks: Path | None = None,
-                 checkpoint: Path | None = None, configs: dict | None = None, progress=None) -> list:
-    """The five stages (one per part for `gt part`) with their inputs, outputs and settings.
+                 checkpoint: Path | None = None, configs: dict | None = None, progress=None,
+                 predictions: tuple = ()) -> list:
+    """The five stages (one per part for `gt part`) with their inputs, outputs and settings: the
+    first is recon, the last eval, the others gt (GROUPS). ``predictions``: files eval scores beside
+    the model (`eval --predictions`).
 
     ``configs``: optional resolved settings {"recon", "object", "part", "labels", "eval"}; defaults
     otherwise. ``progress(iterable, desc, total)`` wraps loops for a progress bar."""
@@ -143,7 +164,8 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
         names = [f.stem for f in part_files]
         return Stage("gt labels", gt / ".stamp-labels.json",
                      lambda: gt_tools.run_labels(root, cfg["labels"], progress=bar("gt labels")),
-                     inputs=[root / "recon" / "trajectory.json", gt / "object.json", reference] + part_files,
+                     inputs=[root / "recon" / "trajectory.json", gt / "object.json", reference, gt / "review.json"]
+                     + part_files,
                      outputs=[gt / "labels" / f"{n}.json" for n in names],
                      params={"capture": capture_digest, "config": config_dict(cfg["labels"]), "code": code["gt"]},
                      root=root)
@@ -154,8 +176,10 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
         ckpt = Path(checkpoint) if checkpoint else Path(safag.DEFAULT_CHECKPOINT)
         label_files = sorted((gt / "labels").glob("*.json"))
         return Stage("eval", root / "eval" / ".stamp-eval.json",
-                     lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, progress=progress),
-                     inputs=label_files + sorted((gt / "parts").glob("*.json")) + [ckpt],
+                     lambda: evaluation.run(root, cfg["eval"], checkpoint=checkpoint, predictions=predictions,
+                                            model=True, progress=progress),
+                     inputs=label_files + sorted((gt / "parts").glob("*.json")) + [gt / "review.json", ckpt]
+                     + list(predictions),
                      outputs=[root / "eval" / n for n in ("scores.json", "report.html", "predictions.json", "predictions_network.json")],
                      params={"capture": capture_digest, "checkpoint": portable(ckpt, root), "config": config_dict(cfg["eval"]),
                              "code": code["eval"]},
@@ -166,9 +190,10 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
 
 def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None = None, checkpoint: Path | None = None,
         configs: dict | None = None, force: bool = False, progress=None, on_start=None,
-        skip_eval: bool = False) -> list[dict]:
-    """Bring the session's outputs up to date (all but eval with ``skip_eval``). Returns per stage
-    {"name", "ran", "time_s", "result"}."""
+        skip_eval: bool = False, groups: tuple = GROUPS, predictions: tuple = ()) -> list[dict]:
+    """Bring the session's outputs up to date: the stages of ``groups`` (GROUPS; all but eval with
+    ``skip_eval``), each assuming the groups before it current. Returns per stage {"name", "ran",
+    "time_s", "result"}."""
     if not parts:
         raise ToolkitError("give at least one --part NAME:CLASS[:key=value...]")
     if not Path(reference).is_file():
@@ -177,9 +202,19 @@ def run(session_dir, reference: Path, parts: list[PartSpec], picks: Path | None 
         raise ToolkitError(f"{picks}: picks file not found")
     if checkpoint is not None and not Path(checkpoint).is_file():
         raise ToolkitError(f"{checkpoint}: checkpoint not found (leave --checkpoint out for the bundled model)")
+    for f in predictions:
+        if not Path(f).is_file():
+            raise ToolkitError(f"{f}: predictions file not found")
     names = [p.name for p in parts]
     if len(set(names)) != len(names):
         raise ToolkitError(f"--part names must differ, got {names}")
+    if set(groups) - set(GROUPS):
+        raise ValueError(f"groups must be among {GROUPS}, got {groups}")
+    wanted = set(groups) - ({"eval"} if skip_eval else set())
     with session_lock(session_dir):  # one writer for the whole chain, not stage by stage
-        stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress)
-        return run_stages(stages[:-1] if skip_eval else stages, force=force, on_start=on_start)
+        stages = build_stages(Path(session_dir), Path(reference), parts, picks, checkpoint, configs, progress,
+                              tuple(Path(f) for f in predictions))
+        last = len(stages) - 1
+        chosen = [st for i, st in enumerate(stages)
+                  if ("recon" if i == 0 else "eval" if i == last else "gt") in wanted]
+        return run_stages(chosen, force=force, on_start=on_start)
