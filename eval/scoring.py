@@ -25,7 +25,9 @@ def is_flagged(frame: dict) -> bool:
 
 
 def visible_frames(label: dict) -> list[dict]:
-    return [f for f in label["frames"] if (f.get("visible_px") or 0) > 0 and f.get("T_cp") is not None]
+    """The frames scored: the part visible, a pose, and not rejected in review (gt/review.json)."""
+    return [f for f in label["frames"] if (f.get("visible_px") or 0) > 0 and f.get("T_cp") is not None
+            and f.get("review") != "rejected"]
 
 
 def score_frames(labels: dict, predictions: dict) -> tuple[list[dict], list[dict]]:

@@ -29,7 +29,7 @@ from . import labels as L
 
 IDS_FILE = "gapart_ids.json"
 IDS_FORMAT = "gapart-bop-ids"
-QUALITY_FIELDS = ("tracked", "flagged", "reasons", "visible_px", "rendered_px", "depth_residual_mm", "depth_bias_mm",
+QUALITY_FIELDS = ("tracked", "flagged", "review", "reasons", "visible_px", "rendered_px", "depth_residual_mm", "depth_bias_mm",
                   "agree_fract")
 _SPLIT_RE = re.compile(r"^[a-z][a-z0-9]*(_[a-z0-9]+)*$")
 _NOT_SPLITS = {"models", "models_eval"}
@@ -161,13 +161,14 @@ def _write_dataset(new: Path, split: str, by_id: dict, models: dict, obj_of: dic
             box_models[str(oid)] = "the part has no mesh of its own: its model is its box (size_m of the part file)"
     for folder in ("models", "models_eval"):
         write_json_atomic(new / folder / "models_info.json", info)
-    artic, written, gt_all, flagged_ims = {}, [], {}, set()
+    artic, written, gt_all, flagged_ims, rejected_ims = {}, [], {}, set(), set()
     for sid, sc in by_id.items():
         part_oids = [obj_of[(rec["class"], rec["geometry"])] for rec, _ in sc.models]
         scene_gt, scene_info, quality = _write_scene(new / split / f"{sid:06d}", sc, part_oids, renderers, progress)
         gt_all[sid] = (scene_gt, scene_info)
         flagged = [int(im) for im, q in quality.items() if any(e["flagged"] for e in q)]
         flagged_ims.update((sid, im) for im in flagged)
+        rejected_ims.update((sid, int(im)) for im, q in quality.items() if any(e.get("review") == "rejected" for e in q))
         artic[str(sid)] = _artic_entry(sc, part_oids)
         written.append({"scene_id": sid, "session": str(sc.session.root), "images": len(scene_gt),
                         "instances": sum(map(len, scene_gt.values())), "flagged_images": len(flagged)})
@@ -177,7 +178,7 @@ def _write_dataset(new: Path, split: str, by_id: dict, models: dict, obj_of: dic
                                             "depth_scale": first.depth_scale_m * B.M_TO_MM,
                                             "height": cam.height_px, "width": cam.width_px})
     write_json_atomic(new / "artic_info.json", artic)
-    targets = B.bop19_targets(gt_all)
+    targets = [t for t in B.bop19_targets(gt_all) if (t["scene_id"], t["im_id"]) not in rejected_ims]
     write_json_atomic(new / f"{split}_targets_bop19.json", targets)
     write_json_atomic(new / f"{split}_targets_bop19_unflagged.json",
                       [t for t in targets if (t["scene_id"], t["im_id"]) not in flagged_ims])

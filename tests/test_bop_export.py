@@ -372,3 +372,28 @@ def test_stable_ids_keep_paths_then_digests():
               {"session": "/s/a", "digest": "x2"}]  # new; b moved (same digest); a re-labelled (same path)
     assert stable_ids(prev, wanted, (("session",), ("digest",))) == [6, 2, 1]  # new after the largest ever given
     assert stable_ids({}, wanted, (("session",),)) == [1, 2, 3]
+
+
+def test_review_decisions_reach_the_export_and_the_sessions_bop_files(data, tmp_path):
+    """gt/review.json (`gt review`): a rejected image leaves both target lists (its labels stay in
+    scene_gt, marked in the quality file), an accepted flagged one becomes unflagged; `gt labels`
+    leaves rejected frames out of the session's own gt/bop files."""
+    from core import formats
+
+    b = tmp_path / "b"
+    shutil.copytree(data["b"], b)
+    formats.write_review(formats.Session.load(b), {1: {"decision": "reject", "note": "handle box off"},
+                                                   2: {"decision": "accept"}})
+    out = tmp_path / "out"
+    r = invoke("gt", "export", "bop", out, b)
+    assert r.exit_code == 0, r.output
+    scene = out / "test" / "000001"
+    quality = _json(scene / "scene_gt_quality.json")
+    assert all(q["review"] == "rejected" and q["flagged"] for q in quality["1"])
+    assert all(q["review"] == "accepted" and not q["flagged"] for q in quality["2"])
+    assert "1" in _json(scene / "scene_gt.json")  # the labels are still there, for whoever wants to see them
+    for name in ("test_targets_bop19.json", "test_targets_bop19_unflagged.json"):
+        ims = {t["im_id"] for t in _json(out / name)}
+        assert 1 not in ims and {0, 2, 3, 4} <= ims, name
+    run_labels(b)
+    assert "1" not in _json(b / "gt" / "bop" / "scene_gt.json") and "2" in _json(b / "gt" / "bop" / "scene_gt.json")

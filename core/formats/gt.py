@@ -131,8 +131,12 @@ def load_parts(s) -> list[dict]:
     return out
 
 
-def load_labels(session: Session) -> dict:
-    """{part name: labels/NAME.json} of every labelled part; none is an error saying what to run."""
+def load_labels(session: Session, review: bool = True) -> dict:
+    """{part name: labels/NAME.json} of every labelled part, with gt/review.json's decisions applied
+    (``review``; core/formats/review.py); none is an error saying what to run."""
+    from .review import apply_review, load_review
+
+    decisions = load_review(session) if review else {}
     d = session.gt_dir / "labels"
     files = sorted(d.glob("*.json")) if d.is_dir() else []
     if not files:
@@ -150,7 +154,7 @@ def load_labels(session: Session) -> dict:
         if not (session.gt_dir / "parts" / f"{name}.json").is_file():
             raise ToolkitError(f"{f}: part {name!r} has no part file in {session.gt_dir / 'parts'} (deleted?), so "
                                f"these labels are stale; re-run `gt labels {session.root}`")
-        labels[name] = lab
+        labels[name] = apply_review(lab, decisions)
     return labels
 
 
