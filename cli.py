@@ -11,15 +11,53 @@ import functools
 from pathlib import Path
 from typing import List, Optional
 
+import click
 import typer
+from typer.core import TyperGroup
+
+
+class _OrderedGroup(TyperGroup):
+    """--help lists ``order`` first (the pipeline's order), then any other command as registered:
+    Typer lists a group's own commands before its sub-groups, so registration order alone cannot put
+    `gt` between `recon-check` and `eval`."""
+    order: tuple = ()
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _hide_none_defaults(self)
+
+    def list_commands(self, ctx):
+        names = list(self.commands)
+        return [n for n in self.order if n in names] + [n for n in names if n not in self.order]
+
+
+def _hide_none_defaults(group: click.Group) -> None:
+    """typer 0.16's rich help prints "[default: None]" for every option and argument without a default
+    (click's plain help skips None; typer's rich path does not check, and has no switch for it)."""
+    for cmd in group.commands.values():
+        if isinstance(cmd, click.Group):
+            _hide_none_defaults(cmd)
+        for param in cmd.params:
+            if param.default is None:
+                param.show_default = False
+
+
+def _ordered(*order: str) -> type:
+    return type("OrderedGroup", (_OrderedGroup,), {"order": order})
+
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  cls=_ordered("capture", "recon", "recon-check", "gt", "eval", "run", "batch", "demo", "model"),
                   help="Real-world ground truth and evaluation for GAPart 6D pose estimation.")
-capture_app = typer.Typer(no_args_is_help=True, help="Capture RGB-D sessions (RealSense, .bag, importers, synthetic).")
-import_app = typer.Typer(no_args_is_help=True, help="Import other RGB-D layouts as a session.")
-gt_app = typer.Typer(no_args_is_help=True, help="Ground truth: object pose, parts, per-frame labels.")
-model_app = typer.Typer(no_args_is_help=True, help="The SAFAG pose model: train and test.")
-export_app = typer.Typer(no_args_is_help=True, help="Export labelled sessions as a dataset of another format.")
+capture_app = typer.Typer(no_args_is_help=True, cls=_ordered("realsense", "bag", "import", "synth"),
+                          help="Capture RGB-D sessions (RealSense, .bag, importers, synthetic).")
+import_app = typer.Typer(no_args_is_help=True, cls=_ordered(), help="Import other RGB-D layouts as a session.")
+gt_app = typer.Typer(no_args_is_help=True, cls=_ordered("pick", "object", "part", "labels", "review", "export"),
+                     help="Ground truth: object pose, parts, per-frame labels.")
+model_app = typer.Typer(no_args_is_help=True, cls=_ordered("data", "train", "calibrate", "test", "release"),
+                        help="The SAFAG pose model: train and test.")
+export_app = typer.Typer(no_args_is_help=True, cls=_ordered(),
+                         help="Export labelled sessions as a dataset of another format.")
 app.add_typer(capture_app, name="capture")
 capture_app.add_typer(import_app, name="import")
 app.add_typer(gt_app, name="gt")
@@ -145,7 +183,10 @@ def capture_realsense(out: Path = typer.Argument(..., help="new session folder")
                       serial: str = typer.Option("", help="camera serial when several are attached"),
                       overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                       config: Optional[Path] = typer.Option(None, help="JSON file of RealSenseSettings")):
-    """Capture from a live RealSense camera (L515 profile on an L515, 1280x720 on a D400)."""
+    """Capture from a live RealSense camera (L515 profile on an L515, 1280x720 on a D400).
+
+    Example: python cli.py capture realsense scans/box --frames 120 --fps 4
+    """
     from capture.realsense import RealSenseSettings, run
     from core.config import load_config
 
@@ -167,7 +208,10 @@ def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording")
                 max_frames: Optional[int] = typer.Option(None, help="stop after this many frames, 0 = all [0]"),
                 overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                 config: Optional[Path] = typer.Option(None, help="JSON file of BagSettings")):
-    """Make a session from a RealSense .bag recording (any device, L515 included)."""
+    """Make a session from a RealSense .bag recording (any device, L515 included).
+
+    Example: python cli.py capture bag box.bag scans/box --fps 4
+    """
     from capture.bag import BagSettings, run
     from core.config import load_config
 
@@ -185,10 +229,13 @@ def capture_bag(bag: Path = typer.Argument(..., help="RealSense .bag recording")
 def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXXXXX.color.png|jpg, .depth.png, .pose.txt"),
                        out: Path = typer.Argument(..., help="new session folder"),
                        overwrite: bool = typer.Option(False, help="replace a session already in OUT")):
-    """Import the tsdf-fusion layout (e.g. shared/data/realsense_tote); poses -> ground_truth.T_wc."""
+    """Import the tsdf-fusion layout (e.g. shared/data/realsense_tote); poses -> ground_truth.T_wc.
+
+    Example: python cli.py capture import tsdf-fusion ../shared/data/realsense_tote scans/tote
+    """
     from capture.importers import import_tsdf_fusion as run
 
-    s = run(src, out, overwrite=overwrite)
+    s = run(src, out, overwrite=overwrite, progress=_gt_bar("import"))
     typer.echo(f"imported {len(s)} frames into {out} (poses as ground_truth.T_wc)")
     info = s.data["capture"]
     if info["poses_reorthonormalised"]:
@@ -203,10 +250,14 @@ def import_tum(src: Path = typer.Argument(..., help="TUM RGB-D folder (rgb.txt, 
                intrinsics: Optional[str] = typer.Option(None, help="fr1|fr2|fr3|ros or 'fx,fy,cx,cy' (default: from the folder name)"),
                max_dt_s: float = typer.Option(0.02, help="largest rgb/depth (and pose) time difference, seconds"),
                overwrite: bool = typer.Option(False, help="replace a session already in OUT")):
-    """Import a TUM RGB-D sequence; rgb/depth associated by timestamp, poses -> ground_truth.T_wc."""
+    """Import a TUM RGB-D sequence; rgb/depth associated by timestamp, poses -> ground_truth.T_wc.
+
+    Example: python cli.py capture import tum rgbd_dataset_freiburg1_xyz scans/fr1_xyz
+    """
     from capture.importers import TumSettings, import_tum as run
 
-    s, report = run(src, out, TumSettings(max_dt_s=max_dt_s, intrinsics=intrinsics or ""), overwrite=overwrite)
+    s, report = run(src, out, TumSettings(max_dt_s=max_dt_s, intrinsics=intrinsics or ""), overwrite=overwrite,
+                    progress=_gt_bar("import"))
     typer.echo(f"imported {len(s)} frames into {out} ({report})")
 
 
@@ -218,7 +269,10 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
                   seed: int = typer.Option(0, help="seed of the object's shape, state and placement, the path and the noise"),
                   overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                   config: Optional[Path] = typer.Option(None, help="JSON file of SynthConfig settings")):
-    """Synthetic L515 scan (ray cast) of an articulated object on a table, with the full truth."""
+    """Synthetic L515 scan (ray cast) of an articulated object on a table, with the full truth.
+
+    Example: python cli.py capture synth scans/cab --scene drawer_cabinet --frames 120 --seed 3
+    """
     from synth import SCENE_NAMES, SynthConfig, run
     from core.config import load_config
     from core.errors import ToolkitError
@@ -246,7 +300,10 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
 def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
               config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply."""
+    """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply.
+
+    Example: python cli.py recon scans/tote
+    """
     _wait_for_lock(wait)
     from tqdm import tqdm
 
@@ -279,7 +336,10 @@ def recon_check_cmd(session: Path = typer.Argument(..., help="session folder wit
                     delta: int = typer.Option(1, "--delta", min=1, help="RPE frame delta (frames)"),
                     wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Compare recon's trajectory with the session's ground-truth poses (ATE, RPE): writes
-    SESSION/recon/check/ (estimate.tum, groundtruth.tum, check.json)."""
+    SESSION/recon/check/ (estimate.tum, groundtruth.tum, check.json).
+
+    Example: python cli.py recon-check scans/tote --delta 5
+    """
     _wait_for_lock(wait)
     from recon.check import run
 
@@ -342,7 +402,10 @@ def gt_object(session: Path = typer.Argument(..., help="session folder with reco
               picks: Optional[Path] = typer.Option(None, "--picks", help="picks JSON (>= 3 pairs, docs/gt.md)"),
               config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Register the reference mesh in the reconstruction -> gt/object.json (T_wo)."""
+    """Register the reference mesh in the reconstruction -> gt/object.json (T_wo).
+
+    Example: python cli.py gt object S --reference S/reference/object.ply --picks S/gt/picks.json
+    """
     _wait_for_lock(wait)
     from gt_tools import run_object
     from gt_tools.config import ObjectConfig
@@ -359,8 +422,8 @@ def gt_object(session: Path = typer.Argument(..., help="session folder with reco
 @gt_app.command("part")
 @user_errors
 def gt_part(session: Path = typer.Argument(..., help="session folder"),
-            name: str = typer.Option(..., "--name", help="part name (file name of gt/parts/NAME.json)"),
-            cls: str = typer.Option(..., "--class", help="GAPart class, e.g. slider_drawer"),
+            name: Optional[str] = typer.Option(None, "--name", help="part name (file name of gt/parts/NAME.json)"),
+            cls: Optional[str] = typer.Option(None, "--class", help="GAPart class, e.g. slider_drawer"),
             gapartnet_annotation: Optional[Path] = typer.Option(None, "--gapartnet-annotation",
                                                                 help="link_annotation_gapartnet.json"),
             link: Optional[str] = typer.Option(None, "--link", help="link_name in the annotation"),
@@ -369,15 +432,37 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
             extract: Optional[Path] = typer.Option(None, "--extract", help="extract JSON (docs/gt.md)"),
             hints: Optional[Path] = typer.Option(None, "--hints", help='hints JSON: {"outward": .., "hinge": ..}'),
             config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of PartConfig"),
+            web: bool = typer.Option(False, "--web", help="extract the part in the browser (docs/workbench.md)"),
+            host: str = typer.Option("127.0.0.1", help="--web: address to listen on (127.0.0.1: this machine only)"),
+            port: int = typer.Option(8080, help="--web: port of the page"),
             wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Define a part's canonical box in the object frame -> gt/parts/NAME.json."""
+    """Define a part's canonical box in the object frame -> gt/parts/NAME.json.
+
+    Example: python cli.py gt part S --name drawer_0 --class slider_drawer --extract E.json
+    (or --web: pick the region in the browser, then save; --name and --class preset the page's fields)
+    """
     _wait_for_lock(wait)
+    from core.errors import ToolkitError
     from gt_tools import run_part
     from gt_tools.config import PartConfig
 
-    if picks is not None and mesh is None:
-        from core.errors import ToolkitError
+    if web:
+        if any(v is not None for v in (gapartnet_annotation, mesh, picks, extract, hints, config)):
+            raise ToolkitError("--web extracts the part in the browser: give only --name, --class, --host, --port")
+        from workbench.part import open_part
+        from workbench.server import serve, start_server
 
+        server = start_server(host, port)
+        try:
+            open_part(server, session, name, cls)
+        except BaseException:
+            server.stop()
+            raise
+        serve(server, host, port, echo=typer.echo)
+        return
+    if name is None or cls is None:
+        raise ToolkitError("give --name and --class (or --web to extract the part in the browser)")
+    if picks is not None and mesh is None:
         raise ToolkitError("--picks goes with --mesh (object picks go to `gt object --picks`)")
     out = run_part(session, name, cls, gapartnet_annotation, link, mesh, picks, extract, hints,
                    _load_config(PartConfig, config))
@@ -392,7 +477,10 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
 def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/object.json and gt/parts/"),
               config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Per-frame labels of every part -> gt/labels/, gt/masks/, gt/bop/ (with the depth-residual check)."""
+    """Per-frame labels of every part -> gt/labels/, gt/masks/, gt/bop/ (with the depth-residual check).
+
+    Example: python cli.py gt labels S
+    """
     _wait_for_lock(wait)
     from gt_tools import run_labels
     from gt_tools.config import LabelConfig
@@ -416,7 +504,10 @@ def gt_export_bop(out: Path = typer.Argument(..., help="dataset folder to write 
                   sessions: List[Path] = typer.Argument(..., help="labelled session folders, one BOP scene each"),
                   split: str = typer.Option("test", "--split", help="BOP split folder: test, val, train, ..."),
                   wait: bool = typer.Option(False, "--wait", help="if another export writes beside OUT, wait for it")):
-    """One BOP dataset of every part of SESSIONs -> OUT/models/, OUT/SPLIT/NNNNNN/ (docs/bop.md)."""
+    """One BOP dataset of every part of SESSIONs -> OUT/models/, OUT/SPLIT/NNNNNN/ (docs/bop.md).
+
+    Example: python cli.py gt export bop bop_out scans/a scans/b --split test
+    """
     _wait_for_lock(wait)
     from gt_tools.export import export_bop
 
@@ -431,20 +522,70 @@ def gt_export_bop(out: Path = typer.Argument(..., help="dataset folder to write 
                     "boxes (dataset_info.json)", fg=typer.colors.YELLOW, err=True)
 
 
+@gt_app.command("review")
+@user_errors
+def gt_review(session: Path = typer.Argument(..., help="session folder with gt/labels"),
+              host: str = typer.Option("127.0.0.1", help="address to listen on (127.0.0.1: this machine only)"),
+              port: int = typer.Option(8080, help="port of the page")):
+    """Step through the labelled frames in the browser; accept or reject each (saved to gt/review.json).
+
+    Example: python cli.py gt review S --port 8080, then open http://127.0.0.1:8080
+    """
+    from workbench.review import open_review
+    from workbench.server import serve, start_server
+
+    server = start_server(host, port)
+    try:
+        page = open_review(server, session)
+    except BaseException:
+        server.stop()
+        raise
+    typer.echo(f"{len(page.frames)} frames, {len(page.decisions)} already reviewed ({session / 'gt' / 'review.json'})")
+    serve(server, host, port, echo=typer.echo)
+
+
 @gt_app.command("pick")
 @user_errors
 def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/mesh.ply"),
-            reference: Path = typer.Option(..., "--reference", help="reference mesh of the object"),
-            out: Path = typer.Option(..., "--out", help="JSON file to write"),
+            reference: Optional[Path] = typer.Option(None, "--reference", help="reference mesh of the object "
+                                                     "(--web: default SESSION/reference/object.ply)"),
+            out: Optional[Path] = typer.Option(None, "--out", help="JSON file to write (--web: default "
+                                               "SESSION/gt/picks.json, resumed if it exists)"),
             mode: str = typer.Option("picks", "--mode", help="picks: reference <-> recon mesh; part: part mesh <-> reference; extract: points on the reference"),
-            part_mesh: Optional[Path] = typer.Option(None, "--part-mesh", help="part mesh for --mode part")):
-    """Pick points in Open3D's editing viewer (shift+click, Q to finish) -> a picks or extract JSON."""
+            part_mesh: Optional[Path] = typer.Option(None, "--part-mesh", help="part mesh for --mode part"),
+            web: bool = typer.Option(False, "--web", help="pick in the browser (--mode picks): scan and reference "
+                                     "side by side, each pair saved at once, the alignment shown live"),
+            host: str = typer.Option("127.0.0.1", help="--web: address to listen on (127.0.0.1: this machine only)"),
+            port: int = typer.Option(8080, help="--web: port of the page")):
+    """Pick points in Open3D's editing viewer (shift+click, Q to finish) -> a picks or extract JSON.
+
+    With --web: in the browser instead (docs/workbench.md), on any machine.
+
+    Example: python cli.py gt pick S --web, then open http://127.0.0.1:8080
+    """
     from core.errors import ToolkitError
     from core.io import write_json_atomic
     from gt_tools import pick
 
     if mode not in ("picks", "part", "extract"):
         raise ToolkitError(f"--mode must be picks, part or extract, got {mode!r}")
+    if web:
+        if mode != "picks":
+            raise ToolkitError(f"--web supports --mode picks only, not yet {mode}: drop --web for the Open3D window")
+        from workbench.pick import open_pick
+        from workbench.server import serve, start_server
+
+        server = start_server(host, port)
+        try:
+            page = open_pick(server, session, reference, out)
+        except BaseException:
+            server.stop()
+            raise
+        typer.echo(f"{len(page.pairs)} pair(s) already in {page.out}" if page.pairs else f"picks go to {page.out}")
+        serve(server, host, port, echo=typer.echo)
+        return
+    if reference is None or out is None:
+        raise ToolkitError("give --reference MESH and --out FILE.json (only --web has defaults for them)")
     if mode == "part" and part_mesh is None:
         raise ToolkitError("--mode part needs --part-mesh PART_MESH")
     if not pick.has_display():
@@ -479,13 +620,18 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
                 resume: bool = typer.Option(False, help="Continue the run in --out from its last checkpoint."),
                 time_limit_min: Optional[float] = typer.Option(None, help="Stop (and save) after this many minutes."),
                 init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning; same model settings).")):
-    """Train SAFAG (progress bar, periodic checkpoints, resumable; config saved beside the weights)."""
+    """Train SAFAG (progress bar, periodic checkpoints, resumable; config saved beside the weights).
+    Runs under torchrun too: several processes, GPUs or nodes share each batch (docs/model.md).
+
+    Example: python cli.py model train --out runs/safag_v2 --steps 20000 (add --resume to continue it)
+    """
     from tqdm import tqdm
 
     from safag import train
 
     cfg, tcfg = train.load_recipe(config, steps=steps)
-    bar = tqdm(total=tcfg.steps, desc="train", unit="step")
+    main = train.is_main_process()  # under torchrun only rank 0 shows the bar and prints
+    bar = tqdm(total=tcfg.steps, desc="train", unit="step", disable=not main)
 
     def progress(step, total, parts):
         bar.n = step
@@ -497,7 +643,8 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
                         time_limit_s=None if time_limit_min is None else 60 * time_limit_min, init=init)
     finally:
         bar.close()
-    typer.echo(f"{res['steps']} steps in {res['time_s'] / 60:.1f} min; weights: {res['checkpoint']}")
+    if main:
+        typer.echo(f"{res['steps']} steps in {res['time_s'] / 60:.1f} min; weights: {res['checkpoint']}")
 
 
 
@@ -510,7 +657,10 @@ def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder fo
                max_view_deg: Optional[float] = typer.Option(None, help="Override the view range's upper end (deg off the part's outward axis)."),
                min_view_deg: Optional[float] = typer.Option(None, help="Override the view range's lower end."),
                n_points: int = typer.Option(1024, help="Points stored per sample.")):
-    """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches."""
+    """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches.
+
+    Example: python cli.py model data --set test_unseen
+    """
     from dataclasses import replace
 
     from tqdm import tqdm
@@ -542,7 +692,10 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
                json_out: Optional[Path] = typer.Option(None, "--json", help="Write the table as JSON here."),
                baseline: bool = typer.Option(True, help="Also score the OBB baseline."),
                threads: int = typer.Option(1, help="torch threads (1 is fastest on a shared 2-core machine).")):
-    """Per-class table (both rotation protocols, translation, accuracies), axis error, throughput."""
+    """Per-class table (both rotation protocols, translation, accuracies), axis error, throughput.
+
+    Example: python cli.py model test --split unseen
+    """
     import torch
 
     from core.io import write_json_atomic
@@ -569,7 +722,10 @@ def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpo
                     probe_data: Optional[Path] = typer.Option(None, help="Extra doors for the probe (default: probe_doors.npz beside --data, if there)."),
                     out: Optional[Path] = typer.Option(None, help="Write the calibrated checkpoint here instead.")):
     """Give a checkpoint the refiner's default settings and fit its hinge-side probe (safag/refine)
-    on the training set's doors and the probe set's; `train` does this itself."""
+    on the training set's doors and the probe set's; `train` does this itself.
+
+    Example: python cli.py model calibrate --checkpoint runs/safag_v2/safag.pt
+    """
     from safag import train
 
     probe = train.calibrate(checkpoint, data, out, probe_data)
@@ -580,7 +736,10 @@ def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpo
 @user_errors
 def model_release(run: Path = typer.Option(..., help="A finished `model train` run folder."),
                   command: str = typer.Option("", help="The training command, for the model card.")):
-    """Bundle a run as the default checkpoint and write its model card (measured test tables)."""
+    """Bundle a run as the default checkpoint and write its model card (measured test tables).
+
+    Example: python cli.py model release --run runs/safag_v2 --command "python cli.py model train --out runs/safag_v2"
+    """
     import torch
 
     from safag import release
@@ -599,10 +758,14 @@ def _tqdm_progress(iterable, desc: str, total: int):
 
 
 def _print_scores(scores: dict) -> None:
+    seg = scores.get("segmentation")
+    if seg:  # an oracle segmentation flatters every method: say so before any number
+        typer.echo(f"segmentation: {seg}" + ("; the scores measure pose estimation alone, not detection"
+                                             if seg.startswith("oracle") else ""))
     methods = scores.get("methods", [])
     if len(methods) > 1:
         w = max(len(m["name"]) for m in methods)
-        typer.echo(f"{'method':<{w}} {'Re deg':>9} {'Te cm':>9} {'10d10cm':>8}   (mean over classes)")
+        typer.echo(f"{'method':<{w}} {'Re deg':>9} {'Te cm':>9} {'10d10cm':>8}   (each the mean over classes)")
         for m in methods:
             c = m["summary"]["mean_over_classes"]
             if "rot_err_deg" in c:
@@ -611,7 +774,10 @@ def _print_scores(scores: dict) -> None:
     typer.echo(f"{scores['method']}: {s['overall'].get('n', 0)} part-frames scored, "
                f"{s['overall'].get('n_missing', 0)} without a prediction (counted as misses; "
                f"{len(scores['skipped'])} of them had too few segmented points)")
-    rows = [(name, c) for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"])]
+    # a class row pools that class's part-frames; the mean weighs every class alike (the paper's figure);
+    # the last row pools every part-frame, so the class with the most frames weighs most
+    rows = [(name, c) for name, c in list(s["per_class"].items()) + [("mean over classes", s["mean_over_classes"]),
+                                                                    ("all part-frames pooled", s["overall"])]
             if "rot_err_deg" in c]
     acc = {"acc_5deg2cm": "5d2cm", "acc_5deg5cm": "5d5cm", "acc_10deg5cm": "10d5cm", "acc_10deg10cm": "10d10cm"}
     # cells are joined by a space, so a value wider than its column (a 70000.00 cm error) shifts, never merges
@@ -628,13 +794,16 @@ def _print_scores(scores: dict) -> None:
 def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/labels/"),
              checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
              predictions: Optional[list[Path]] = typer.Option(None, help="Score this predictions JSON (docs/eval.md); repeat for several methods"),
-             model: Optional[bool] = typer.Option(None, "--model/--no-model", help="Score SAFAG and SAFAG + refiner too (default: only without --predictions)"),
+             model: Optional[bool] = typer.Option(None, "--model/--no-model", help="Score the box-fit baseline, SAFAG and SAFAG + refiner too (default: only without --predictions)"),
              out: Optional[Path] = typer.Option(None, help="Output folder (default: SESSION/eval)"),
              config: Optional[Path] = typer.Option(None, help="JSON overriding EvalConfig settings"),
              refine_config: Optional[Path] = typer.Option(None, help="JSON overriding the checkpoint's refiner settings (RefineConfig, docs/model.md)"),
              wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """Score named methods side by side against the labels: SAFAG and SAFAG + refiner on the oracle
-    segmentation, and/or --predictions files; write scores.json and report.html."""
+    """Score named methods side by side against the labels: the box-fit baseline (rules), SAFAG and
+    SAFAG + refiner on the oracle segmentation, and/or --predictions files; write scores.json and report.html.
+
+    Example: python cli.py eval S --predictions mine.json --model
+    """
     _wait_for_lock(wait)
     import eval as evaluation
 
@@ -679,7 +848,10 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
             labels_config: Optional[Path] = typer.Option(None, help="JSON of gt LabelConfig settings"),
             eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings"),
             wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
-    """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current."""
+    """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current.
+
+    Example: python cli.py run S --reference S/reference/object.ply --part drawer_0:slider_drawer --part handle_0:line_fixed_handle
+    """
     _wait_for_lock(wait)
     from pipeline import run as pipeline
 
@@ -705,7 +877,10 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
              scale: float = typer.Option(0.5, help="Render the cameras at this fraction of the L515's resolution (1: full)"),
              checkpoint: Optional[Path] = typer.Option(None, help="SAFAG checkpoint (default: the bundled one)"),
              force: bool = typer.Option(False, help="Redo every stage")):
-    """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth)."""
+    """The embedded default: a synthetic capture, then `run`, then the report (with errors against the truth).
+
+    Example: python cli.py demo demo_out --frames 60
+    """
     from pipeline.demo import run_demo
 
     res = run_demo(out, scene=scene, frames=frames, seed=seed, scale=scale, checkpoint=checkpoint, force=force,
@@ -729,6 +904,44 @@ def demo_cmd(out: Path = typer.Argument(Path("demo_out"), help="Folder for the d
                    f"(against the labels {100 * ol['acc_10deg10cm']:.1f}%)")
     typer.echo(f"report: {res['report']}")
 
+
+@app.command("batch")
+@user_errors
+def batch_cmd(manifest: Path = typer.Argument(..., help="Sessions to run: a JSON, YAML or CSV manifest (docs/batch.md)"),
+              out: Optional[Path] = typer.Option(None, help="Folder for summary.json and summary.html "
+                                                 "(default: MANIFEST's folder / MANIFEST-NAME.batch)"),
+              workers: Optional[int] = typer.Option(None, help="Local worker processes (default: one per core)"),
+              scheduler: Optional[str] = typer.Option(None, help="Send the work to this running Dask scheduler, "
+                                                      "e.g. tcp://HOST:8786, instead of a local cluster"),
+              memory_limit: str = typer.Option("auto", help="Memory limit per local worker, e.g. 4GB (auto: the "
+                                               "machine's memory shared out)"),
+              force: bool = typer.Option(False, help="Redo every stage of every session")):
+    """recon -> gt -> eval for every session of a manifest, on a Dask cluster; skips current stages.
+
+    Example: python cli.py batch scans/manifest.yaml --workers 2
+    """
+    from core.errors import ToolkitError
+    from pipeline.batch import run_batch
+    from pipeline.manifest import load_manifest
+
+    items = load_manifest(manifest)
+    if scheduler and workers:
+        raise ToolkitError("--workers sizes a local cluster; a --scheduler's cluster has its own workers")
+    out = out or manifest.parent / f"{manifest.stem}.batch"
+    summary = run_batch(items, out, scheduler=scheduler, n_workers=workers, memory_limit=memory_limit, force=force,
+                        progress=_tqdm_progress)
+    typer.echo(f"{summary['n_sessions'] - summary['n_failed']} of {summary['n_sessions']} sessions done in "
+               f"{summary['wall_s']:.0f} s on {summary['cluster']['workers']} worker(s); stages run: {summary['ran_stages']}")
+    for name, m in summary["methods"].items():
+        mo = m["mean_over_classes"]
+        if "rot_err_deg" in mo:
+            typer.echo(f"  {name}: mean over classes {mo['rot_err_deg']:.2f} deg, 10deg10cm "
+                       f"{100 * mo['acc_10deg10cm']:.1f} % (pooled over {len(m['sessions'])} sessions)")
+    typer.echo(f"summary: {out / 'summary.html'}")
+    if summary["failed"]:
+        for f in summary["failed"]:
+            typer.echo(f"FAILED {f['name']} ({f['stage']}): {f['error']}", err=True)
+        raise typer.Exit(1)
 
 
 if __name__ == "__main__":

@@ -82,12 +82,13 @@ def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return M
 
 
-def _write_frames(tmp: Path, cal: Calibration, pairs, info: dict, T_wc=None) -> None:
-    """pairs: [(color_path, depth_path, stamp_s, extra)]. Checks every size against the cameras."""
+def _write_frames(tmp: Path, cal: Calibration, pairs, info: dict, T_wc=None, progress=None) -> None:
+    """pairs: [(color_path, depth_path, stamp_s, extra)]. Checks every size against the cameras.
+    ``progress(iterable)`` wraps the frames (a bar: re-encoding the PNGs takes ~0.5 s a frame)."""
     data = session_data_for(cal)
     data["capture"] = info
     writer = SessionWriter(tmp, data)
-    for color_path, depth_path, stamp_s, extra in pairs:
+    for color_path, depth_path, stamp_s, extra in (progress(pairs) if progress else pairs):
         color, depth = read_color(color_path), read_depth(depth_path)
         _check_size(color_path, color, cal.color_camera)
         _check_size(depth_path, depth, cal.depth_camera)
@@ -123,7 +124,8 @@ def rigid_pose(path: Path, T: np.ndarray, tol: float) -> tuple[np.ndarray, float
     return out, dev
 
 
-def import_tsdf_fusion(src, out, settings: TsdfFusionSettings = TsdfFusionSettings(), overwrite: bool = False) -> Session:
+def import_tsdf_fusion(src, out, settings: TsdfFusionSettings = TsdfFusionSettings(), overwrite: bool = False,
+                       progress=None) -> Session:
     src = Path(src)
     if not src.is_dir():
         raise ToolkitError(f"{src}: source folder not found")
@@ -158,7 +160,7 @@ def import_tsdf_fusion(src, out, settings: TsdfFusionSettings = TsdfFusionSettin
     pairs = [(colors[n], name(n, "depth.png"), (n - numbers[0]) / settings.nominal_fps, {"source_frame": n})
              for n in numbers]
     with staged_output(out, overwrite) as tmp:
-        _write_frames(tmp, cal, pairs, info, poses)
+        _write_frames(tmp, cal, pairs, info, poses, progress)
     return Session.load(out)
 
 
@@ -249,7 +251,8 @@ def tum_intrinsics(src: Path, choice: str) -> tuple[str, tuple, tuple]:
     return (key, *TUM_INTRINSICS[key])
 
 
-def import_tum(src, out, settings: TumSettings = TumSettings(), overwrite: bool = False) -> tuple[Session, str]:
+def import_tum(src, out, settings: TumSettings = TumSettings(), overwrite: bool = False,
+               progress=None) -> tuple[Session, str]:
     """Returns the session and a one-line report of what was paired and left out."""
     from scipy.spatial.transform import Rotation
 
@@ -300,7 +303,7 @@ def import_tum(src, out, settings: TumSettings = TumSettings(), overwrite: bool 
                {"depth_stamp_s": float(t_depth[i]), "color_stamp_s": float(t_rgb[j])}) for i, j in pairs]
     info = {"source": "tum", "path": str(src.resolve()), "intrinsics": key, "settings": config_dict(settings)}
     with staged_output(out, overwrite) as tmp:
-        _write_frames(tmp, cal, frames, info, poses)
+        _write_frames(tmp, cal, frames, info, poses, progress)
     report = (f"{len(pairs)} of {len(depth)} depth frames ({no_colour} without colour within {settings.max_dt_s} s, "
               + (f"{dropped} without a pose)" if poses is not None else "no groundtruth.txt)")
               + f"; intrinsics {key}")

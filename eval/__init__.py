@@ -1,9 +1,9 @@
 """Evaluation: named methods' part poses scored against the labels side by side, and a report.
 
 ``run(session_dir, cfg, checkpoint=None, predictions=(), model=None)`` reads gt/labels/ (and, to
-segment the parts, gt/parts/ and gt/masks/); each method is the SAFAG network (with its ensemble),
-SAFAG + refiner, or a predictions file (optionally + refiner), and all go through one path: poses,
-then ``score_frames``. Writes eval/scores.json, eval/report.html and the model's poses
+segment the parts, gt/parts/ and gt/masks/); each method is the box-fit baseline (safag/baseline.py:
+class rules, no network), the SAFAG network (with its ensemble), SAFAG + refiner, or a predictions
+file (optionally + refiner), and all go through one path: poses, then ``score_frames``. Writes eval/scores.json, eval/report.html and the model's poses
 (eval/predictions.json, eval/predictions_network.json). Formats: docs/eval.md.
 """
 from __future__ import annotations
@@ -35,6 +35,8 @@ class EvalConfig:
     model_subsets: int = 0  # the model's point-subset ensemble (safag/ensemble.py): 0 keeps the checkpoint's own
                             # (4 draws); 1 is about 3x faster and some degrees less accurate (BENCHMARKS.md)
     refine_predictions: bool = False  # also score each predictions file with the refiner (safag/refine) as "NAME + refiner"
+    baseline: bool = True  # also score the box-fit baseline (safag/baseline.py, rules, no network) wherever the
+                           # oracle segmentation runs: the floor a learned method has to beat, on the same points
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
@@ -134,6 +136,7 @@ def _check_out_dir(out: Path, option: str | None) -> None:
 
 EVAL_OUTPUTS = ("predictions.json", "predictions_network.json", "scores.json", "report.html")
 REFINED = " + refiner"
+BASELINE = "box-fit baseline (rules)"  # the name says it: class rules on an oriented box, not a network
 
 
 def _refine_overrides(path) -> dict:
@@ -166,12 +169,20 @@ def _method_scores(name: str, source: dict, labels: dict, preds: dict) -> dict:
             "predictions": preds}
 
 
+def _review_counts(labels: dict) -> dict:
+    """Part-frames a person accepted or rejected (gt/review.json); rejected ones are not scored."""
+    states = [f.get("review") for lab in labels.values() for f in lab["frames"] if (f.get("visible_px") or 0) > 0]
+    return {"accepted": states.count("accepted"), "rejected": states.count("rejected")}
+
+
 @writes_session
 def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=(), model: bool | None = None,
         out_dir=None, refine_config=None, progress=None) -> dict:
     """Score named methods against the labels: the bundled model (or ``checkpoint``) as "SAFAG (...)"
     and "SAFAG (...) + refiner" when ``model`` (None: when no ``predictions`` file is given), and each
-    ``predictions`` file (a path or several) under its own method name.
+    ``predictions`` file (a path or several) under its own method name; first, wherever the oracle
+    segmentation runs (the model, or ``cfg.refine_predictions``), the box-fit baseline as BASELINE
+    (``cfg.baseline`` False: not).
 
     Writes OUT/scores.json (every method; its top-level "method", "summary", "frames" and "missing"
     are the last method's, the headline), OUT/report.html (OUT = ``out_dir`` or SESSION/eval) and,
@@ -199,21 +210,28 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     from safag.predictor import method_name
 
     model_names = [method_name(checkpoint), method_name(checkpoint) + REFINED] if model else []
-    names = model_names + [n for n, _, _ in loaded] + ([n + REFINED for n, _, _ in loaded] if cfg.refine_predictions else [])
+    segmented = bool(model or (cfg.refine_predictions and files))  # the oracle segmentation runs
+    base_names = [BASELINE] if cfg.baseline and segmented else []
+    names = (base_names + model_names + [n for n, _, _ in loaded]
+             + ([n + REFINED for n, _, _ in loaded] if cfg.refine_predictions else []))
     clash = next((n for n in names if names.count(n) > 1), None)
     if clash is not None:  # before the model runs: every method needs its own name in scores.json
         owner = next(str(path) for path, (n, _, _) in zip(files, loaded) if clash in (n, n + REFINED))
-        raise ToolkitError(f"{owner}: method name {clash!r} is already another method's (the model's or another "
-                           "predictions file's); give each file its own \"method\"")
+        raise ToolkitError(f"{owner}: method name {clash!r} is already another method's (the model's, the baseline's "
+                           "or another predictions file's); give each file its own \"method\"")
     items, skipped, refiner, methods, model_preds = [], [], None, [], {}
     predictor = refine_cfg = None
-    if model or (cfg.refine_predictions and files):
+    if segmented:
         from safag.predictor import load_predictor
 
         items, skipped = oracle_segmentation(session, labels, cfg, progress)
         predictor = load_predictor(checkpoint, cfg.model_subsets)
         refine_cfg = _refine_settings(predictor, overrides, refine_config)
         refiner = {"config": config_dict(refine_cfg), "records": []}
+    if base_names:  # first, so the headline (the last method) stays the model's or a file's
+        from safag.predictor import baseline_predictions
+
+        methods.append(_method_scores(BASELINE, {"rules": "safag/baseline.py"}, labels, baseline_predictions(items)))
     if model:
         from safag.predictor import predict_scene
 
@@ -235,7 +253,7 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     scores = {"session": str(session.root), "method": head["name"], "config": config_dict(cfg),
               "segmentation": SEGMENTATION if items else "the predictions files' own",
               "summary": head["summary"], "frames": head["frames"], "missing": head["missing"],
-              "methods": methods, "refiner": refiner, "skipped": skipped}
+              "methods": methods, "refiner": refiner, "skipped": skipped, "review": _review_counts(labels)}
     html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
     with StagedOutputs(out.parent, f"eval-{out.name}", [f"{out.name}/{n}" for n in EVAL_OUTPUTS]) as staged:
         if model:

@@ -74,15 +74,20 @@ def plot_errors_vs_frame(rows: list[dict]) -> bytes:
             fy = [r[key] * scale for r in rs if r["flagged"]]
             if fx:
                 ax.plot(fx, fy, "o", mfc="none", mec="#d93025", ms=9, mew=1.5)
+    handles, names = axes[0].get_legend_handles_labels()
+    if any(r["flagged"] for r in rows):
+        handles.append(matplotlib.lines.Line2D([], [], ls="", marker="o", mfc="none", mec="#d93025", ms=9, mew=1.5))
+        names.append("label flagged")
     for ax, ylabel, lines in ((axes[0], "rotation error (deg)", (5, 10)), (axes[1], "translation error (cm)", (2, 5, 10))):
         for v in lines:
             ax.axhline(v, color="#999", lw=0.8, ls="--")
         ax.set_ylabel(ylabel)
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, ncol=4, loc="upper right")
     axes[1].set_xlabel("frame index (red rings: label flagged by the quality check)")
     fig.tight_layout()
+    # right of the axes, never over the data (savefig's tight box takes it in)
+    fig.legend(handles, names, fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 0.97), frameon=False)
     return _fig_png(fig)
 
 
@@ -115,10 +120,13 @@ def plot_error_distributions(rows: list[dict]) -> bytes:
     axes[2].set(xlabel="translation error (cm)", ylabel="rotation error (deg)", xlim=(0, None), ylim=(0, None),
                 title="every frame; boxes: the four thresholds")
     axes[2].title.set_fontsize(9)
-    axes[0].legend(fontsize=8, loc="lower right")
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
+    # one legend for both distribution panels, right of the figure: a corner of a CDF is not free
+    # (a class with large errors crosses the lower right)
+    fig.legend(*axes[0].get_legend_handles_labels(), fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 0.95),
+               frameon=False, title="class", title_fontsize=8)
     return _fig_png(fig)
 
 
@@ -135,7 +143,7 @@ def _acc(v) -> str:
     return f'<td class="{cls}">{100 * v:.1f}</td>'
 
 
-def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str) -> str:
+def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str, pooled: dict | None = None) -> str:
     head = (f"<tr><th>{first_col}</th><th>frames</th><th>R<sub>e</sub> (&deg;)</th><th>R<sub>e</sub> SAFAG (&deg;)</th>"
             "<th>T<sub>e</sub> (cm)</th>" + "".join(f"<th>{int(d)}&deg;{int(m * 100)}cm (%)</th>" for d, m in THRESHOLDS)
             + "<th>flagged</th><th>missing</th></tr>")
@@ -150,7 +158,17 @@ def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str) -> s
                     f"<td>{_fmt(mean['rot_err_deg'])}</td><td>{_fmt(mean['rot_err_safag_deg'])}</td>"
                     f"<td>{_fmt(mean['trans_err_cm'])}</td>" + "".join(_acc(mean[k]) for k in THRESHOLD_KEYS)
                     + "<td></td><td></td></tr>")
+    if pooled and pooled.get("n"):
+        body.append(f'<tr class="mean"><td>all part-frames, pooled</td><td>{pooled["n"]}</td>'
+                    f"<td>{_fmt(pooled['rot_err_deg'])}</td><td>{_fmt(pooled['rot_err_safag_deg'])}</td>"
+                    f"<td>{_fmt(pooled['trans_err_cm'])}</td>" + "".join(_acc(pooled[k]) for k in THRESHOLD_KEYS)
+                    + f"<td>{pooled.get('n_flagged', 0)}</td><td>{pooled.get('n_missing', 0)}</td></tr>")
     return f"<table>{head}{''.join(body)}</table>"
+
+
+# what the colours of the accuracy cells mean (set by _acc); said once under every table that has them
+_ACC_KEY = ('<p class="note">Accuracy cells: <span class="good">green</span> at least 80 %, '
+            '<span class="bad">red</span> under 30 % of frames within both limits.</p>')
 
 
 def _methods_section(methods: list[dict]) -> str:
@@ -160,13 +178,19 @@ def _methods_section(methods: list[dict]) -> str:
     means = _table([(m["name"], {**m["summary"]["mean_over_classes"], "n": m["summary"]["overall"].get("n", 0),
                                  "n_missing": m["summary"]["overall"].get("n_missing", 0),
                                  "n_flagged": m["summary"]["overall"].get("n_flagged", 0)}) for m in methods],
-                   None, "method (mean over classes)")
+                   None, "method: mean over classes")
     classes = [c for c in methods[0]["summary"]["per_class"]]
+    rules = "".join(f" {html.escape(m['name'])}: an oriented box fitted to the segmented points, its axes set by "
+                    f"the class rules ({html.escape(m['rules'])}); no network, the floor a learned method should clear."
+                    for m in methods if m.get("rules"))
     head = "<tr><th>class</th>" + "".join(f"<th>{html.escape(m['name'])}</th>" for m in methods) + "</tr>"
     body = "".join(f"<tr><td>{html.escape(c)}</td>" + "".join(
         f"<td>{_fmt(m['summary']['per_class'].get(c, {}).get('rot_err_deg'))}</td>" for m in methods) + "</tr>" for c in classes)
     return (f"<section><h2>Methods side by side</h2>{means}<p class=\"note\">The same labels, frames and segmentation "
-            f"for every method; the last is the headline below.</p><h3>R<sub>e</sub> (&deg;) per class</h3>"
+            f"for every method; the last is the headline below. Errors and accuracies: the mean over classes (each "
+            f"class's part-frames pooled, then every class weighed alike); frames, flagged, missing: counts over all "
+            f"part-frames.{rules}</p>{_ACC_KEY}"
+            f"<h3>R<sub>e</sub> (&deg;) per class (each class's part-frames pooled)</h3>"
             f"<table>{head}{body}</table></section>")
 
 
@@ -197,23 +221,30 @@ def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
         by_handle = [r for r in records if r["side"] == "handle"]
         notes.append(f"refiner: {mounted} part-frames set from the front a handle stands on; door hinge side "
                      f"set by a handle in {len(by_handle)} ({sum(r['turned'] for r in by_handle)} turned)")
+    seg = scores.get("segmentation")
+    seg_line = "" if not seg else (f"<p>segmentation: {html.escape(seg)}"
+                                   + ("; the scores measure pose estimation alone, not detection" if seg.startswith("oracle")
+                                      else "") + "</p>")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title><style>{_CSS}</style>
 <script>{_SCRIPT}</script></head>
 <body data-images-loaded="pending">
-<header><h1>{html.escape(title)}</h1><p>method: {html.escape(str(scores.get('method')))} &middot; {' &middot; '.join(notes)}</p></header>
+<header><h1>{html.escape(title)}</h1><p>method: {html.escape(str(scores.get('method')))} &middot; {' &middot; '.join(notes)}</p>{seg_line}</header>
 <main>
 {_methods_section(scores.get("methods", []))}
-<section><h2>Per class: {html.escape(str(scores.get('method')))}</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class')}
+<section><h2>Per class: {html.escape(str(scores.get('method')))}</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class', summ['overall'])}
 <p class="note">R<sub>e</sub>: symmetry-aware rotation error (CONVENTIONS.md); R<sub>e</sub> SAFAG: the SAFAG code's protocol;
 T<sub>e</sub>: distance between box centres. Accuracy: fraction of frames within both limits (the paper's AP);
-a frame without a prediction counts as outside every limit. Mean row: the mean over classes, as the paper reports it.</p></section>
-<section><h2>Per part</h2>{_table(parts, None, 'part')}</section>
+a frame without a prediction counts as outside every limit. Class rows: that class's part-frames pooled. Mean row: the
+mean over classes, every class weighed alike, as the paper reports it. Last row: every part-frame pooled (the class
+with the most frames weighs most).</p>{_ACC_KEY}</section>
+<section><h2>Per part</h2>{_table(parts, None, 'part')}<p class="note">Each row: that part's frames pooled.</p></section>
 <section class="plots"><h2>Errors</h2>{plots}</section>
 <section><h2>Sample frames</h2><p class="note key">colour image through T<sub>kc</sub>:
 <span style="background:#ffe100"></span>label box <span style="background:#ff3cff"></span>prediction box;
 part axes <span style="background:#ff0000"></span>x <span style="background:#00c800"></span>y
-<span style="background:#0000ff"></span>z (thick: label, thin: prediction)</p>
+<span style="background:#0000ff"></span>z (thick: label, thin: prediction);
+a red border: a frame whose label the quality check flagged</p>
 <div class="gallery">{''.join(figs) or '<p class="note">No frames to show.</p>'}</div></section>
 </main></body></html>
 """

@@ -23,20 +23,7 @@ ANNOTATION = Path("reference") / "link_annotation_gapartnet.json"
 REFERENCE = Path("reference") / "object.ply"
 
 
-def parts_from_annotation(session_dir: Path) -> list[pipeline.PartSpec]:
-    """One part per GAPart link of the session's reference/link_annotation_gapartnet.json."""
-    path = Path(session_dir) / ANNOTATION
-    links = read_json(path, "GAPartNet link annotation")
-    if not isinstance(links, list):
-        raise ToolkitError(f"{path}: expected a list of links (CONVENTIONS.md)")
-    specs = [pipeline.PartSpec(e["link_name"], e["category"], annotation=path, link=e["link_name"])
-             for e in links if e.get("is_gapart")]
-    if not specs:
-        raise ToolkitError(f"{path}: no link with \"is_gapart\": true")
-    return specs
-
-
-def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 1.0) -> Stage:
+def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 1.0, progress=None) -> Stage:
     import synth
 
     marker = out / ".demo-session"  # written before capturing: an interrupted demo capture is redone
@@ -46,8 +33,18 @@ def capture_stage(out: Path, scene: str, frames: int, seed: int, scale: float = 
 
     def capture():
         write_text_atomic(marker, "made by `python cli.py demo`; it may overwrite this folder\n")
-        return synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True,
-                         cfg=synth.SynthConfig(resolution_scale=scale))
+        # synth calls back once a frame, the pipeline's ``progress`` wraps an iterable: step through one,
+        # taking its first item now (a bar counts an item when the next is asked for)
+        steps = None
+        if progress:
+            steps = iter(progress(range(frames), "capture", frames))
+            next(steps, None)
+        s = synth.run(out, scene=scene, frames=frames, seed=seed, overwrite=True,
+                      cfg=synth.SynthConfig(resolution_scale=scale),
+                      progress=(lambda i, n: next(steps, None)) if steps else None)
+        for _ in steps or ():  # run it out: a bar closes when its iteration ends
+            pass
+        return s
     return Stage("capture synth", out / ".stamp-capture.json", capture,
                  inputs=[], outputs=[out / "session.json", out / REFERENCE, out / ANNOTATION],
                  params={"scene": scene, "frames": frames, "seed": seed, "resolution_scale": scale})
@@ -62,8 +59,8 @@ def run_demo(out: Path, scene: str = DEFAULT_SCENE, frames: int = DEFAULT_FRAMES
 
     out = Path(out)
     t0 = time.perf_counter()
-    stages = run_stages([capture_stage(out, scene, frames, seed, scale)], force=force, on_start=on_start)
-    parts = parts_from_annotation(out)
+    stages = run_stages([capture_stage(out, scene, frames, seed, scale, progress)], force=force, on_start=on_start)
+    parts = pipeline.parts_from_annotation(out)
     stages += pipeline.run(out, out / REFERENCE, parts, checkpoint=checkpoint, force=force, progress=progress,
                            on_start=on_start, skip_eval=skip_eval)
     total = time.perf_counter() - t0

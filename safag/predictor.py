@@ -37,6 +37,17 @@ def network_predictions(model, items: list[dict], batch_size: int = 16, progress
     return preds
 
 
+def baseline_predictions(items: list[dict]) -> dict:
+    """The box-fit baseline (safag/baseline.py: an oriented box of the points and the class rules, no
+    network) on every item: the floor a learned method should clear on the same points."""
+    from .baseline import obb_pose
+
+    preds: dict = {}
+    for it in items:
+        preds.setdefault(it["part"], {})[it["index"]] = obb_pose(it["points_c"], it["class"])
+    return preds
+
+
 def refine_predictions(items: list[dict], predictions: dict, refine_cfg=None, hinge_probe: dict | None = None) -> tuple:
     """Any method's ``predictions`` refined (safag/refine.refine_scene) on the items' points, the
     parts of one frame together. Items without a prediction are left out. Returns (predictions, a new

@@ -99,8 +99,8 @@ def _labels_as_predictions(root, path, method, turn_deg=0.0):
 
 
 def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpoint):
-    """SAFAG, SAFAG + refiner and two predictions files in one run: each named, each scored on the same
-    frames; a file of the labels themselves scores zero error, one turned by 7 deg scores 7 deg."""
+    """The box-fit baseline, SAFAG, SAFAG + refiner and two predictions files in one run: each named, each
+    scored on the same frames; a file of the labels themselves scores zero error, one turned by 7 deg scores 7 deg."""
     root = tmp_path / "s"
     make_session(root, n_frames=4, invisible=(3,))
     exact = _labels_as_predictions(root, tmp_path / "exact.json", "labels")
@@ -110,7 +110,8 @@ def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpo
     assert r.exit_code == 0, r.output
     s = json.loads((root / "eval" / "scores.json").read_text())
     names = [m["name"] for m in s["methods"]]
-    assert names == ["SAFAG (tiny.pt)", "SAFAG (tiny.pt) + refiner", "labels", "labels turned 7 deg"]
+    assert names == ["box-fit baseline (rules)", "SAFAG (tiny.pt)", "SAFAG (tiny.pt) + refiner", "labels",
+                     "labels turned 7 deg"]
     for m in s["methods"]:
         assert [(f["part"], f["index"]) for f in m["frames"]] == [("drawer", 0), ("drawer", 1), ("drawer", 2)]
     by = {m["name"]: m["summary"]["mean_over_classes"] for m in s["methods"]}
@@ -132,7 +133,9 @@ def test_methods_are_scored_side_by_side_through_one_path(tmp_path, tiny_checkpo
                             "--config", str(cfg), "--out", str(tmp_path / "refined")])
     assert r.exit_code == 0, r.output
     s2 = json.loads((tmp_path / "refined" / "scores.json").read_text())
-    assert [m["name"] for m in s2["methods"]] == ["labels turned 7 deg", "labels turned 7 deg + refiner"]
+    # the refiner segments the parts, so the baseline is scored on those points too
+    assert [m["name"] for m in s2["methods"]] == ["box-fit baseline (rules)", "labels turned 7 deg",
+                                                  "labels turned 7 deg + refiner"]
     assert not (tmp_path / "refined" / "predictions.json").exists()  # no model ran
     # two files under one method name cannot be told apart: refused before anything is written
     r = runner.invoke(app, ["eval", str(root), "--predictions", str(exact), "--predictions", str(exact),
@@ -150,7 +153,7 @@ def test_refine_config_overrides_the_checkpoint_s_refiner(tmp_path, tiny_checkpo
     r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(off)])
     assert r.exit_code == 0, r.output
     s = json.loads((root / "eval" / "scores.json").read_text())
-    net, refined = s["methods"]
+    _, net, refined = s["methods"]  # the baseline first
     assert [f["rot_err_deg"] for f in net["frames"]] == [f["rot_err_deg"] for f in refined["frames"]]
     assert s["refiner"]["config"]["rules"] == ["slider_drawer:"]
     r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(off)[:-5] + "x.json"])
@@ -161,3 +164,44 @@ def test_refine_config_overrides_the_checkpoint_s_refiner(tmp_path, tiny_checkpo
     r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--refine-config", str(bad)])
     assert r.exit_code == 1 and "bad.json [flatness_scal]" in r.output
     assert (root / "eval" / "scores.json").read_bytes() == before  # nothing written
+
+
+def test_box_fit_baseline_is_scored_beside_the_model_on_the_same_points(tmp_path, tiny_checkpoint):
+    """The baseline is one more method, on the oracle segmentation the model gets: its scored errors are
+    exactly those of safag/baseline.py's pose on those points; it is named as rules in scores.json, the
+    report and the CLI summary; EvalConfig.baseline = False leaves it out."""
+    import eval as evaluation
+    from core.formats import Session, load_labels
+    from core.pose_errors import pose_errors
+    from core.gapart import get_class
+    from safag.baseline import obb_pose
+
+    root = tmp_path / "s"
+    make_session(root, n_frames=4, invisible=(3,))
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint)])
+    assert r.exit_code == 0, r.output
+    s = json.loads((root / "eval" / "scores.json").read_text())
+    assert [m["name"] for m in s["methods"]][0] == "box-fit baseline (rules)"
+    base = s["methods"][0]
+    assert base["rules"] == "safag/baseline.py" and s["method"] == "SAFAG (tiny.pt) + refiner"  # headline unchanged
+    session = Session.load(root)
+    labels = load_labels(session)
+    items, _ = evaluation.oracle_segmentation(session, labels, evaluation.EvalConfig())
+    truth = {int(f["index"]): np.asarray(f["T_cp"]) for f in labels["drawer"]["frames"]}
+    assert [(f["part"], f["index"]) for f in base["frames"]] == [(it["part"], it["index"]) for it in items]
+    for f, it in zip(base["frames"], items):
+        want = pose_errors(obb_pose(it["points_c"], it["class"]), truth[it["index"]], get_class(it["class"]))
+        assert np.isfinite(f["rot_err_deg"]) and f["rot_err_deg"] == pytest.approx(want["rot_err_deg"], abs=1e-9)
+        assert f["trans_err_m"] == pytest.approx(want["trans_err_m"], abs=1e-12)
+        # the visible face's box centre: within the part's half-depth (3 cm) and the mask's slack
+        assert f["trans_err_m"] < 0.05
+    assert "box-fit baseline (rules)" in r.output and "segmentation: oracle" in r.output
+    html = (root / "eval" / "report.html").read_text()
+    assert "box-fit baseline (rules)" in html and "no network" in html and "segmentation: oracle" in html
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"baseline": False}))
+    r = runner.invoke(app, ["eval", str(root), "--checkpoint", str(tiny_checkpoint), "--config", str(cfg),
+                            "--out", str(tmp_path / "off")])
+    assert r.exit_code == 0, r.output
+    off = json.loads((tmp_path / "off" / "scores.json").read_text())
+    assert [m["name"] for m in off["methods"]] == ["SAFAG (tiny.pt)", "SAFAG (tiny.pt) + refiner"]

@@ -223,3 +223,20 @@ def test_tsdf_fusion_jpg_colour_and_slightly_skewed_poses(tote, tmp_path):
     r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(src), str(tmp_path / "s2")])
     assert r.exit_code == 1 and "frame-000017.pose.txt" in r.output and "re-orthonormalised" in r.output
     assert not (tmp_path / "s2").exists()
+
+
+def test_import_hands_every_frame_to_progress(tote, tmp_path):
+    """`capture import` shows a bar over the frames (the 50-frame tote recording is ~23 s of PNG
+    re-encoding): the importer passes every frame through ``progress``, in order."""
+    from capture.importers import import_tsdf_fusion
+
+    src = small_tote(tote, tmp_path, n=3)
+    seen = []
+
+    def progress(frames):
+        for f in frames:
+            seen.append(f[-1]["source_frame"])
+            yield f
+
+    assert len(import_tsdf_fusion(src, tmp_path / "s", progress=progress)) == 3
+    assert seen == [15, 17, 19]
