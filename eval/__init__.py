@@ -19,6 +19,7 @@ from core.formats import (Session, check_against_labels, load_labels, mask_path,
                           read_predictions, write_predictions)
 from core.io import StagedOutputs, read_json, write_json_atomic, write_text_atomic
 from core.lock import writes_session
+from core.repeatable import repeatable
 
 from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
 from .segment import part_points_from_mask, sample_points
@@ -176,6 +177,7 @@ def _review_counts(labels: dict) -> dict:
 
 
 @writes_session
+@repeatable  # the refiner's plane RANSAC (Open3D) repeats only on one thread (core/repeatable.py)
 def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, predictions=(), model: bool | None = None,
         out_dir=None, refine_config=None, progress=None) -> dict:
     """Score named methods against the labels: the bundled model (or ``checkpoint``) as "SAFAG (...)"

@@ -9,10 +9,11 @@ import numpy as np
 from core.config import config_dict
 from core.errors import ToolkitError
 from core.formats import (Session, check_name, frame_positions, load_mesh, load_object, load_parts, load_trajectory,
-                          rel_or_abs, resolve, tracking_flags, unfused_indices)
+                          load_review, rel_or_abs, resolve, tracking_flags, unfused_indices)
 from core.gapart import get_class
 from core.io import StagedOutputs, read_json, write_json_atomic, write_png_atomic
 from core.lock import writes_session
+from core.repeatable import repeatable
 from core.se3 import inv_T, transform_points
 
 from . import labels as L
@@ -24,6 +25,7 @@ PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (o
 
 
 @writes_session
+@repeatable  # Open3D on one thread: its RANSAC planes and ICP sums vary with thread timing (core/repeatable.py)
 def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg: ObjectConfig = ObjectConfig(),
                progress=None) -> dict:
     """Register the reference mesh in the reconstruction: writes gt/object.json and returns it."""
@@ -102,6 +104,7 @@ def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
 
 
 @writes_session
+@repeatable  # Open3D on one thread: ICP sums vary with thread timing (core/repeatable.py)
 def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = None, link: str | None = None,
              mesh_path: Path | None = None, picks_path: Path | None = None, extract: Path | None = None,
              hints=None, cfg: PartConfig = PartConfig()) -> dict:
@@ -186,7 +189,7 @@ def _part_faces(part: dict, ref_mesh, root, cfg: LabelConfig) -> np.ndarray:
 LABEL_OUTPUTS = ("gt/labels", "gt/masks", "gt/bop")
 
 
-@writes_session
+@writes_session  # ray casts only, each ray on its own: repeatable on any number of threads
 def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> dict:
     """Labels of every part in every frame: gt/labels/NAME.json, gt/masks/NAME/*.png, gt/bop/.
 
@@ -261,11 +264,13 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
                           {"part": p["name"], "class": p["class"], "class_id": it["cls"].id, "obj_id": it["obj_id"],
                            "size_m": p["size_m"], "T_op": p["T_op"], "T_wo": T_wo, "object_suspect": obj.get("suspect", False),
                            "frames": fr, "summary": summ, "config": config_dict(cfg)})
-    if cfg.write_bop:
+    if cfg.write_bop:  # frames a person rejected (gt/review.json) are left out of the BOP files
+        rejected = {str(i) for i, r in load_review(s).items() if r["decision"] == "reject"}
+        keep = lambda d: {k: v for k, v in d.items() if k not in rejected}  # noqa: E731
         bop = staged.staged("gt/bop")
-        write_json_atomic(bop / "scene_camera.json", scene_camera)
-        write_json_atomic(bop / "scene_gt.json", scene_gt)
-        write_json_atomic(bop / "scene_gt_info.json", scene_info)
+        write_json_atomic(bop / "scene_camera.json", keep(scene_camera))
+        write_json_atomic(bop / "scene_gt.json", keep(scene_gt))
+        write_json_atomic(bop / "scene_gt_info.json", keep(scene_info))
         write_json_atomic(bop / "obj_ids.json", {str(it["obj_id"]): {"part": it["part"]["name"], "class": it["part"]["class"],
                                                                      "class_id": it["cls"].id,
                                                                      "size_mm": (np.asarray(it["part"]["size_m"]) * 1000).tolist()}

@@ -82,8 +82,8 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
     n = n_workers or default_workers()
     if n < 1:
         raise ToolkitError(f"--workers {n}: give at least 1")
-    # threads_per_worker=1: the stages' numeric libraries get one core each (Dask's nanny also sets
-    # OMP_NUM_THREADS=1 in every worker); no dashboard: nothing listens beyond the scheduler's port
+    # threads_per_worker=1: one task per worker (Dask's nanny sets OMP_NUM_THREADS=1; the stages run
+    # Open3D on one thread themselves, core/repeatable.py); no dashboard: nothing listens beyond the scheduler's port
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, memory_limit=memory_limit,
                       dashboard_address=None, silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client

@@ -12,6 +12,7 @@ from core.config import config_dict
 from core.errors import ToolkitError
 from core.io import StagedOutputs, write_json_atomic, write_with_temp
 from core.lock import writes_session
+from core.repeatable import repeatable
 from core.se3 import inv_T
 from core.formats import Session
 
@@ -154,6 +155,7 @@ RECON_OUTPUTS = ("recon/trajectory.json", "recon/mesh.ply", "recon/last_failure"
 
 
 @writes_session
+@repeatable  # Open3D on one thread: its multi-threaded results vary from run to run (core/repeatable.py)
 def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
     """Reconstruct ``session_dir``: writes recon/trajectory.json and recon/mesh.ply together.
 

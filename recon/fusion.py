@@ -1,5 +1,11 @@
 """TSDF fusion into Open3D's hash-based VoxelBlockGrid (the legacy ScalableTSDFVolume integrates
-nothing in Open3D 0.20) and mesh extraction with vertex normals and colours."""
+nothing in Open3D 0.20) and mesh extraction with vertex normals and colours.
+
+Integration and extraction run on all of Open3D's threads (``core.repeatable.open3d_parallel``):
+every voxel gets the same values on any number of threads, but the concurrent hash map lays the
+blocks out in whatever order the threads inserted them, so the extracted points and mesh vertices
+come out in another order every run; they are sorted into a canonical order here (the refinement's
+downsampling and search tree, and mesh.ply, then see the same input every run)."""
 from __future__ import annotations
 
 import cv2
@@ -8,6 +14,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from core.camera import PinholeCamera
+from core.repeatable import open3d_parallel
 from core.se3 import inv_T
 
 from .config import ReconConfig
@@ -95,20 +102,75 @@ class TSDFFusion:
         color = o3d.t.geometry.Image(o3c.Tensor(color_np))
         T_cw = o3c.Tensor(inv_T(T_wc), o3c.float64)
         trunc = self.cfg.trunc_voxels
-        blocks = self.vbg.compute_unique_block_coordinates(depth_t, self.K, T_cw, depth_units_per_m,
-                                                           self.cfg.depth_max_m, trunc)
-        self.vbg.integrate(blocks, depth_t, color, self.K, T_cw, depth_units_per_m, self.cfg.depth_max_m, trunc)
+        with open3d_parallel():  # per-voxel updates: the same values on any number of threads
+            blocks = self.vbg.compute_unique_block_coordinates(depth_t, self.K, T_cw, depth_units_per_m,
+                                                               self.cfg.depth_max_m, trunc)
+            self.vbg.integrate(blocks, depth_t, color, self.K, T_cw, depth_units_per_m, self.cfg.depth_max_m, trunc)
 
     def surface(self) -> o3d.geometry.PointCloud:
         """The fused surface as a legacy point cloud with normals (world frame): zero crossings of
-        voxels observed with at least weight_threshold, as the mesh."""
-        return self.vbg.extract_point_cloud(weight_threshold=self.cfg.weight_threshold).to_legacy()
+        voxels observed with at least weight_threshold, as the mesh; in canonical order."""
+        with open3d_parallel():
+            pcd = self.vbg.extract_point_cloud(weight_threshold=self.cfg.weight_threshold).to_legacy()
+        return canonical_point_order(pcd)
 
     def mesh(self) -> o3d.geometry.TriangleMesh:
-        """Legacy triangle mesh in the world frame with vertex normals and colours (0-1 floats)."""
-        m = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.weight_threshold).to_legacy()
+        """Legacy triangle mesh in the world frame with vertex normals and colours (0-1 floats), its
+        vertices and triangles in canonical order."""
+        with open3d_parallel():
+            m = self.vbg.extract_triangle_mesh(weight_threshold=self.cfg.weight_threshold).to_legacy()
+        m = canonical_mesh_order(m)
         if len(m.vertices) and not m.has_vertex_normals():
             m.compute_vertex_normals()
         if m.has_vertex_colors():  # averaging leaves values a hair above 1
             m.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(m.vertex_colors), 0.0, 1.0))
         return m
+
+
+def _row_order(*arrays: np.ndarray) -> np.ndarray:
+    """The permutation sorting the rows of the side-by-side (N, k) arrays (empty ones skipped)
+    lexicographically, first column first."""
+    key = np.hstack([a for a in arrays if a.size])
+    return np.lexsort(key.T[::-1])
+
+
+def canonical_point_order(pcd: o3d.geometry.PointCloud) -> o3d.geometry.PointCloud:
+    """``pcd`` with its points (and their normals and colours) sorted by x, y, z (then normal, colour):
+    the same points in the same order however the extraction's threads ran."""
+    P, N, C = np.asarray(pcd.points), np.asarray(pcd.normals), np.asarray(pcd.colors)
+    if len(P) < 2:
+        return pcd
+    o = _row_order(P, N, C)
+    out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P[o]))
+    if len(N):
+        out.normals = o3d.utility.Vector3dVector(N[o])
+    if len(C):
+        out.colors = o3d.utility.Vector3dVector(C[o])
+    return out
+
+
+def canonical_mesh_order(m: o3d.geometry.TriangleMesh) -> o3d.geometry.TriangleMesh:
+    """``m`` (in place) with its vertices sorted as ``canonical_point_order`` sorts points, each
+    triangle rotated to start at its lowest vertex index (the winding, hence the facing, kept) and the
+    triangles sorted."""
+    V, N, C = np.asarray(m.vertices), np.asarray(m.vertex_normals), np.asarray(m.vertex_colors)
+    F = np.asarray(m.triangles)
+    if len(V) < 2:
+        return m
+    o = _row_order(V, N, C)
+    new_index = np.empty(len(o), dtype=np.int64)
+    new_index[o] = np.arange(len(o))
+    F = new_index[F]
+    first = np.argmin(F, axis=1)
+    F = np.stack([F[np.arange(len(F)), (first + k) % 3] for k in range(3)], axis=1)
+    f_order = np.lexsort(F.T[::-1])
+    FN = np.asarray(m.triangle_normals)
+    m.vertices = o3d.utility.Vector3dVector(V[o])
+    if len(N):
+        m.vertex_normals = o3d.utility.Vector3dVector(N[o])
+    if len(C):
+        m.vertex_colors = o3d.utility.Vector3dVector(C[o])
+    m.triangles = o3d.utility.Vector3iVector(F[f_order].astype(np.int32))
+    if len(FN):
+        m.triangle_normals = o3d.utility.Vector3dVector(FN[f_order])
+    return m

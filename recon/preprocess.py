@@ -8,6 +8,7 @@ import open3d as o3d
 
 from core.camera import PinholeCamera
 from core.errors import ShapeError
+from core.repeatable import open3d_parallel
 
 from .config import ReconConfig
 
@@ -45,7 +46,7 @@ def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, hint: np.ndarray | None
         small = small[np.abs(small @ hint[:3] + hint[3]) < cfg.plane_hint_m]
     if len(small) < 10:
         return None, 0.0, none
-    o3d.utility.random.seed(seed)  # reproducible RANSAC
+    o3d.utility.random.seed(seed)  # reproducible RANSAC (on one thread: recon.run holds core.repeatable)
     plane, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(small)).segment_plane(
         cfg.plane_distance_m, 3, cfg.plane_iterations)
     plane = np.asarray(plane, dtype=np.float64)
@@ -83,8 +84,9 @@ class TrackingCloud:
 
     def ensure_normals(self) -> "TrackingCloud":
         if not self.fine.has_normals():
-            self.fine.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=self.normal_radius_m, max_nn=20))
-            self.fine.orient_normals_towards_camera_location(np.zeros(3))
+            with open3d_parallel():  # each point's normal on its own: the same on any number of threads
+                self.fine.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=self.normal_radius_m, max_nn=20))
+                self.fine.orient_normals_towards_camera_location(np.zeros(3))
             self.coarse = self.fine.voxel_down_sample(2 * self.voxel_m)  # averages the normals
             self.coarse.normalize_normals()
         return self
