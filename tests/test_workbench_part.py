@@ -1,29 +1,19 @@
 """`gt part --web`: extract a part from the reference mesh in a real browser (headless Chromium via
 Playwright) on the gt fixture's cabinet, whose door is known, and check the saved files."""
 import json
-import socket
-import time
 
 import numpy as np
 import pytest
 
 from core.io import write_json_atomic
 from gt_fixture import make_session, recon_T_wo
+from browser import free_port, launch, wait_for
 
 VIEWPORT = {"width": 1280, "height": 800}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def _wait(cond, timeout_s=60.0, what="condition"):
-    t0 = time.perf_counter()
-    while not cond():
-        assert time.perf_counter() - t0 < timeout_s, f"timed out waiting for {what}"
-        time.sleep(0.1)
 
 
 def test_pure_helpers():
@@ -63,7 +53,7 @@ def test_part_page_in_a_browser(cabinet):
     from workbench.part import open_part
     from workbench.server import project_to_screen, start_server
 
-    port = _free_port()
+    port = free_port()
     server = start_server("127.0.0.1", port)
     try:
         st = open_part(server, cabinet, name="door", cls="slider_drawer")
@@ -74,8 +64,7 @@ def test_part_page_in_a_browser(cabinet):
         outside = np.array([[-0.16, -0.155, 0.285], [0.16, -0.155, 0.015]])  # the dragged rectangle's corners
         hinge = np.array([[0.14, -0.155, 0.05], [0.14, -0.155, 0.25]])  # along the hinge edge (object +x side)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium",
-                                        args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+            browser = launch(p)
             page = browser.new_page(viewport=VIEWPORT)
             page.goto(f"http://127.0.0.1:{port}")
             page.get_by_role("button", name="Save part").wait_for(timeout=90_000)
@@ -87,7 +76,7 @@ def test_part_page_in_a_browser(cabinet):
             page.wait_for_timeout(3000)  # the mesh drawn: a click before it is a click on nothing
             for k, (u, v) in enumerate(px[:3]):
                 page.mouse.click(float(u), float(v))
-                _wait(lambda: len(st.points) == k + 1, what=f"point {k + 1}")
+                wait_for(lambda: len(st.points) == k + 1, what=f"point {k + 1}")
             # one pixel is ~1 mm on the door from this camera: the clicks land within a few mm
             assert np.abs(np.array(st.points) - inside).max() < 0.006
             (u0, v0), (u1, v1) = px[3], px[4]
@@ -98,21 +87,23 @@ def test_part_page_in_a_browser(cabinet):
             page.mouse.move(float(u1), float(v1), steps=5)
             page.mouse.up()
             page.keyboard.up("Shift")
-            _wait(lambda: len(st.points) == 4, what="the rectangle's corners")
+            # the page updates in viser's thread: wait for the preview, not only for the points
+            wait_for(lambda: len(st.points) == 4 and st.box is not None, what="the rectangle's preview")
             assert np.abs(np.array(st.points)[:, 1] + 0.155).max() < 0.002  # cast onto the door's plane
-            assert st.box is not None and len(st.kept) == 2  # the door's front: two triangles
+            assert len(st.kept) == 2  # the door's front: two triangles
             page.get_by_role("combobox", name="class").click(force=True)
             page.get_by_role("option", name="hinge_door", exact=True).dispatch_event("click", timeout=60_000)
-            _wait(lambda: st.cls.value == "hinge_door", what="the class")
-            assert st.box is None  # a door's frame needs its hinge
+            # a door's frame needs its hinge: no box, and the page says so
+            wait_for(lambda: st.cls.value == "hinge_door" and st.box is None and "hinge" in st.status.content,
+                     what="the class")
             page.get_by_role("button", name="Pick hinge", exact=True).dispatch_event("click")
-            _wait(lambda: st.picking_hinge, what="hinge mode")
+            wait_for(lambda: st.picking_hinge, what="hinge mode")
             for k, (u, v) in enumerate(px[5:7]):
                 page.mouse.click(float(u), float(v))
-                _wait(lambda: len(st.hinge) == k + 1, what=f"hinge point {k + 1}")
-            _wait(lambda: st.box is not None, what="the door's box")
+                wait_for(lambda: len(st.hinge) == k + 1, what=f"hinge point {k + 1}")
+            wait_for(lambda: st.box is not None, what="the door's box")
             page.get_by_role("button", name="Save part", exact=True).dispatch_event("click")
-            _wait(lambda: st.saved is not None, what="the saved part")
+            wait_for(lambda: st.saved is not None, what="the saved part")
             page.wait_for_timeout(1000)
             shot = cabinet / "part.png"
             page.screenshot(path=str(shot), timeout=120_000)

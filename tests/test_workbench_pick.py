@@ -5,7 +5,6 @@ Undo, the live alignment against the synthetic truth, and the markers on a scree
 from __future__ import annotations
 
 import json
-import socket
 import time
 
 import numpy as np
@@ -19,11 +18,11 @@ from core.io import write_json_atomic
 from core.se3 import geodesic_angle_deg, inv_T, make_T, rot_axis_angle, transform_points
 from workbench import pick as WP
 from workbench.server import Surface
+from browser import free_port, launch, wait_for
 
 runner = CliRunner()
 VIEWPORT = (1280, 800)
 FOV_DEG = 50.0
-CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
 # ---- pure functions -----------------------------------------------------------------------------
@@ -140,7 +139,7 @@ def test_page_state_click_undo_resume(tmp_path):
     scan = trimesh.util.concatenate([truth["mesh"].copy().apply_transform(T_wo), table.apply_transform(T_w_true)])
     (root / "recon").mkdir(exist_ok=True)
     scan.export(root / "recon" / "mesh.ply")
-    server = start_server("127.0.0.1", _free_port())
+    server = start_server("127.0.0.1", free_port())
     try:
         page = WP.open_pick(server, root, localise_async=False)
         assert page.out == root / "gt" / "picks.json" and page.pairs == []
@@ -210,18 +209,8 @@ def scan(tmp_path_factory):
     return root, T_wo
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def _wait(cond, timeout=60.0, what="condition"):
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.1)
 
 
 class Camera:
@@ -325,7 +314,7 @@ def test_pick_page_in_browser(scan, tmp_path):
 
     root, T_wo_true = scan
     out = tmp_path / "picks.json"
-    port = _free_port()
+    port = free_port()
     server = start_server("127.0.0.1", port)
     try:
         # drawn decimated to 60k faces (the scan has 184k): SwiftShader draws them faster; clicks use all
@@ -339,13 +328,13 @@ def test_pick_page_in_browser(scan, tmp_path):
         position = target + d * np.array([0.0, -0.55, 0.83])
         set_view(server, position, target, (0.0, 0.0, 1.0), FOV_DEG)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            browser = launch(p)
             try:
                 tab = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
                 tab.goto(f"http://127.0.0.1:{port}", timeout=60000)
-                _wait(lambda: len(server.get_clients()) == 1, what="the browser to connect")
+                wait_for(lambda: len(server.get_clients()) == 1, what="the browser to connect")
                 client = next(iter(server.get_clients().values()))
-                _wait(lambda: np.allclose(client.camera.position, position, atol=1e-4), what="the client's camera")
+                wait_for(lambda: np.allclose(client.camera.position, position, atol=1e-4), what="the client's camera")
                 tab.wait_for_function("() => document.querySelector('canvas[data-engine]') !== null", timeout=60000)
                 # the three.js canvas (data-engine="three.js ..."; the other canvas draws selection boxes)
                 box = tab.locator("canvas[data-engine]").first.bounding_box()
@@ -355,7 +344,7 @@ def test_pick_page_in_browser(scan, tmp_path):
 
                 def click(px, n_pairs, pending):
                     tab.mouse.click(float(px[0]), float(px[1]))
-                    _wait(lambda: len(page.pairs) == n_pairs and (page.pending is not None) == pending,
+                    wait_for(lambda: len(page.pairs) == n_pairs and (page.pending is not None) == pending,
                           what=f"the page to take the click at {px} ({page.message or 'no message'})")
 
                 for k, (_, ((px_s, _), (px_r, _))) in enumerate(points):
@@ -366,7 +355,7 @@ def test_pick_page_in_browser(scan, tmp_path):
                 # Undo: the last reference point goes (the file drops the pair), its scan point waits again
                 # force: Playwright's "stable" check waits for two equal frames, seconds apart here
                 tab.get_by_role("button", name="Undo").click(force=True, timeout=60000)
-                _wait(lambda: len(page.pairs) == 3 and page.pending is not None, what="undo")
+                wait_for(lambda: len(page.pairs) == 3 and page.pending is not None, what="undo")
                 assert len(json.loads(out.read_text())["pairs"]) == 3
                 click(points[3][1][1][0], 4, False)
 
@@ -392,7 +381,7 @@ def test_pick_page_in_browser(scan, tmp_path):
 
                 # the live alignment: what `gt object --picks` computes from these picks
                 assert page.wait_ready(60)
-                _wait(lambda: page.result is not None and page.result.n_pairs == 4 and page.result.T_wo is not None,
+                wait_for(lambda: page.result is not None and page.result.n_pairs == 4 and page.result.T_wo is not None,
                       what="the alignment")
                 res = page.result
                 assert page.overlay.visible and "| 4 |" in page.result_md.content

@@ -1,8 +1,6 @@
 """`gt review`: the review file's contract, how eval and the exports honour it, and the page in a
 real browser (headless Chromium through Playwright) on a session with known labels."""
 import json
-import socket
-import time
 
 import numpy as np
 import pytest
@@ -11,20 +9,11 @@ from core import formats
 from core.errors import ToolkitError
 from eval.scoring import score_frames
 from eval_scene import make_session
+from browser import free_port, launch, wait_for
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def _wait(cond, timeout_s=60.0, what="condition"):
-    """Poll ``cond`` (the page's Python-side state); a loaded machine renders slowly."""
-    t0 = time.perf_counter()
-    while not cond():
-        assert time.perf_counter() - t0 < timeout_s, f"timed out waiting for {what}"
-        time.sleep(0.1)
 
 
 def test_review_file_round_trip_and_how_labels_carry_it(tmp_path):
@@ -77,14 +66,13 @@ def test_review_page_in_a_browser(tmp_path):
     from workbench.server import start_server
 
     make_session(tmp_path / "s", n_frames=6, flagged=(3,))
-    port = _free_port()
+    port = free_port()
     server = start_server("127.0.0.1", port)
     try:
         page_state = open_review(server, tmp_path / "s")
         assert page_state.frames == [0, 1, 2, 3, 4, 5]
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium",
-                                        args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+            browser = launch(p)
             page = browser.new_page(viewport={"width": 1280, "height": 1000})
             page.goto(f"http://127.0.0.1:{port}")
             # a click event sent to the button itself: the software-rendered canvas keeps the page busy
@@ -92,18 +80,19 @@ def test_review_page_in_a_browser(tmp_path):
             press = lambda name: page.get_by_role("button", name=name, exact=True).dispatch_event(  # noqa: E731
                 "click", timeout=90_000)
             press("Next")
-            _wait(lambda: page_state.current == 1, what="frame 1")
+            wait_for(lambda: page_state.current == 1, what="frame 1")
             # viser's label points at another element than its input: find the input beside the label
             note = page.locator("xpath=//label[text()='note']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input")
             note.fill("box off", force=True, timeout=60_000)
-            _wait(lambda: page_state.note.value == "box off", what="the note")
+            wait_for(lambda: page_state.note.value == "box off", what="the note")
             press("Reject")
-            _wait(lambda: 1 in page_state.decisions, what="the decision")
+            wait_for(lambda: 1 in page_state.decisions, what="the decision")
             press("Next flagged")  # frame 3 is the flagged one
-            _wait(lambda: page_state.index == 3, what="the flagged frame")
-            _wait(lambda: note.input_value() == "", what="the note cleared for the new frame")
+            wait_for(lambda: page_state.index == 3, what="the flagged frame")
+            wait_for(lambda: note.input_value() == "", what="the note cleared for the new frame")
             press("Accept")
-            _wait(lambda: 3 in page_state.decisions, what="the second decision")
+            review_file = tmp_path / "s" / "gt" / "review.json"  # written in viser's thread: wait for it
+            wait_for(lambda: review_file.is_file() and '"3"' in review_file.read_text(), what="the second decision")
             page.wait_for_timeout(1500)  # let the page draw the last images
             shot = tmp_path / "review.png"
             page.screenshot(path=str(shot), timeout=120_000)
