@@ -13,7 +13,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
-ORDER = ["recon", "gt", "safag", "eval"]
+ORDER = ["recon", "gt", "safag", "eval", "batch"]
 
 # result file -> the code whose change makes it stale
 MEASURES = {
@@ -21,6 +21,8 @@ MEASURES = {
     "gt": ["gt_tools", "recon", "synth"],
     "safag": ["safag", "synth", "core/gapart.py"],
     "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline", "core/gapart.py"],
+    "batch": ["pipeline", "recon", "gt_tools", "eval", "safag", "core"],
+    "safag_ddp": ["safag"],
     "capture": ["capture"],
     "synth": ["synth"],
 }
@@ -54,6 +56,13 @@ HEADLINES = [
     ("eval", "eval: SAFAG + refiner (rules) on pipeline labels, mean rot",
      lambda d: d["pooled_vs_labels"]["mean_over_classes"]["rot_err_deg"], "deg", "none set", None),
     ("eval", "demo: total time", lambda d: d["demo"]["total_s"], "s", "none set", None),
+    ("batch", "batch: sessions per hour, 2 workers on 2 cores",
+     lambda d: next(r for r in d["rows"] if r["workers"] == 2)["sessions_per_hour"], "/h", "none set", None),
+    ("batch", "batch: largest worker peak memory", lambda d: max(m for r in d["rows"] for m in r["worker_peak_rss_mb"]),
+     "MB", "none set", None),
+    ("safag_ddp", "DDP training: 2 processes vs 1, steps/s ratio (gloo, CPU)",
+     lambda d: next(r for r in d["rows"] if r["procs"] == 2 and not r["reversed_batch"])["speedup"], "x", "none set",
+     None),
 ]
 
 

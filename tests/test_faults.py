@@ -512,4 +512,6 @@ def test_every_required_option_is_enforced():
             r = CliRunner().invoke(app, argv)
             assert r.exit_code == 2 and "Missing option" in r.output and missing.opts[0] in r.output, (argv, r.output)
             checked += 1
-    assert checked >= 8  # gt object/part/pick, model train/calibrate/release, run: a dozen today
+    # gt object, model train/calibrate/release, run, batch...: 6 today (gt part's --name/--class and gt
+    # pick's --reference/--out are optional with --web; test_gt_cli checks their one-line errors)
+    assert checked >= 6

@@ -312,3 +312,11 @@ def test_pick_part_mode(done, tmp_path, monkeypatch):
 
     src, dst = resolve_object(load_picks(tmp_path / "p.json"), tmp_path / "p.json")
     assert np.allclose(src, pts["door.ply"]) and np.allclose(dst, pts["object.ply"])
+
+
+def test_part_and_pick_without_their_options_are_one_line(tmp_path):
+    """--name/--class (gt part) and --reference/--out (gt pick) are optional only for --web."""
+    r = CliRunner().invoke(cli.app, ["gt", "part", str(tmp_path), "--extract", str(tmp_path / "e.json")])
+    assert r.exit_code == 1 and "give --name and --class" in r.output and len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(cli.app, ["gt", "pick", str(tmp_path)])
+    assert r.exit_code == 1 and "give --reference MESH and --out FILE.json" in r.output
