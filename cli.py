@@ -816,15 +816,9 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
 
 def _stage_config(name: str, path: Optional[Path]):
     """Resolved settings of one stage from an optional JSON file."""
-    if name == "recon":
-        from recon.config import ReconConfig as C
-    elif name == "eval":
-        from eval import EvalConfig as C
-    else:
-        from gt_tools import config as g
+    from pipeline.run import stage_config_class
 
-        C = {"object": g.ObjectConfig, "part": g.PartConfig, "labels": g.LabelConfig}[name]
-    return _load_config(C, path)
+    return _load_config(stage_config_class(name), path)
 
 
 def _print_stage_table(stages: list) -> None:

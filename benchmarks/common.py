@@ -7,7 +7,6 @@ no figure in BENCHMARKS.md is typed by hand.
 from __future__ import annotations
 
 import datetime as _dt
-import resource
 import shlex
 import sys
 from pathlib import Path
@@ -15,12 +14,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
 
-from core.provenance import code_commit, machine_info  # noqa: E402
-
-
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process so far (Linux reports KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from core.provenance import code_commit, machine_info, peak_rss_mb  # noqa: E402,F401 (peak_rss_mb: for the scripts)
 
 
 def command_line() -> str:

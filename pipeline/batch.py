@@ -9,20 +9,15 @@ from __future__ import annotations
 
 import logging
 import os
-import resource
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 from core.errors import ToolkitError
+from core.provenance import peak_rss_mb
 
 from .manifest import BatchItem
 from .run import GROUPS
-
-
-def peak_rss_mb() -> float:
-    """This process's peak resident memory so far (MB; Linux reports ru_maxrss in KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def run_session_step(item: BatchItem, group: str, force: bool = False, upstream: dict | None = None) -> dict:

@@ -28,10 +28,9 @@ from pathlib import Path
 from core.config import checked_config
 from core.errors import ToolkitError
 
-from .run import PART_KEYS, PartSpec, parse_part, parts_from_annotation
+from .run import PART_KEYS, STAGE_CONFIGS, PartSpec, parse_part, parts_from_annotation, stage_config_class
 
 ENTRY_KEYS = ("session", "name", "reference", "parts", "picks", "checkpoint", "predictions", "config")
-STAGE_CONFIGS = ("recon", "object", "part", "labels", "eval")
 PATH_PART_KEYS = tuple(k for k in PART_KEYS if k != "link")
 
 
@@ -48,17 +47,6 @@ class BatchItem:
     configs: dict = field(default_factory=dict)  # stage -> its settings object
 
 
-def _config_class(stage: str):
-    if stage == "recon":
-        from recon.config import ReconConfig
-        return ReconConfig
-    if stage == "eval":
-        from eval import EvalConfig
-        return EvalConfig
-    from gt_tools import config as g
-    return {"object": g.ObjectConfig, "part": g.PartConfig, "labels": g.LabelConfig}[stage]
-
-
 def _configs(values, where: str) -> dict:
     """{stage: settings object} from {stage: {setting: value}}, each value checked."""
     if not isinstance(values, dict) or set(values) - set(STAGE_CONFIGS):
@@ -67,7 +55,7 @@ def _configs(values, where: str) -> dict:
     for stage, v in values.items():
         if not isinstance(v, dict):
             raise ToolkitError(f"{where} [config.{stage}]: must be an object of setting -> value")
-        out[stage] = checked_config(_config_class(stage), v, f"{where} [config.{stage}]")
+        out[stage] = checked_config(stage_config_class(stage), v, f"{where} [config.{stage}]")
     return out
 
 

@@ -19,6 +19,19 @@ from .stamps import Stage, code_digest, json_digest, portable, run_stages
 
 PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
 GROUPS = ("recon", "gt", "eval")  # the chain's three steps: recon; gt object, parts and labels; eval
+STAGE_CONFIGS = ("recon", "object", "part", "labels", "eval")  # the stages with a settings object
+
+
+def stage_config_class(stage: str):
+    """The settings class of ``stage`` (one of STAGE_CONFIGS)."""
+    if stage == "recon":
+        from recon.config import ReconConfig
+        return ReconConfig
+    if stage == "eval":
+        from eval import EvalConfig
+        return EvalConfig
+    from gt_tools import config as g
+    return {"object": g.ObjectConfig, "part": g.PartConfig, "labels": g.LabelConfig}[stage]
 
 
 @dataclass(frozen=True)
@@ -104,15 +117,12 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
     otherwise. ``progress(iterable, desc, total)`` wraps loops for a progress bar."""
     import gt_tools
     import recon
-    from gt_tools.config import LabelConfig, ObjectConfig, PartConfig
-    from recon.config import ReconConfig
 
     import eval as evaluation
 
     root = Path(session_dir)
     s = Session.load(root)
-    cfg = {"recon": ReconConfig(), "object": ObjectConfig(), "part": PartConfig(), "labels": LabelConfig(),
-           "eval": evaluation.EvalConfig(), **(configs or {})}
+    cfg = {**{st: stage_config_class(st)() for st in STAGE_CONFIGS}, **(configs or {})}
     capture = [s.json_path] + [root / f[k] for f in s.frames for k in ("color", "depth")]
     capture_digest = json_digest({k: s.data.get(k) for k in ("depth_camera", "color_camera", "T_kc", "frames")})
     recon_out = [root / "recon" / "trajectory.json", root / "recon" / "mesh.ply"]
