@@ -74,6 +74,27 @@ def is_main_process() -> bool:
     return _env_int("RANK", 0) == 0 or _env_int("WORLD_SIZE", 1) <= 1
 
 
+def loopback_interface() -> str | None:
+    """The loopback network interface's name ("lo" on Linux), or None where there is none."""
+    import socket
+
+    names = [name for _, name in socket.if_nameindex()]
+    return next((n for n in names if n == "lo" or n.startswith("lo")), None)
+
+
+def gloo_interface_for_one_node() -> str | None:
+    """The interface gloo should bind to when every rank runs on this machine (torchrun's
+    LOCAL_WORLD_SIZE == WORLD_SIZE) and the user chose none (GLOO_SOCKET_IFNAME): the loopback one.
+    Gloo otherwise binds to the address the host name resolves to, which on some machines is an
+    interface local connections cannot reach: the ranks then wait for each other until they time
+    out. None: leave gloo's choice alone (several nodes, or the user's setting)."""
+    if "GLOO_SOCKET_IFNAME" in os.environ:
+        return None
+    if _env_int("LOCAL_WORLD_SIZE", -1) != _env_int("WORLD_SIZE", 1):
+        return None
+    return loopback_interface()
+
+
 @contextmanager
 def process_group(device: str = "cpu"):
     """Yield this process's World. Under torchrun (WORLD_SIZE > 1) the default process group is set up
@@ -85,6 +106,10 @@ def process_group(device: str = "cpu"):
         return
     if world.device.startswith("cuda"):
         torch.cuda.set_device(world.device)  # nccl and broadcast_object_list use the current device
+    else:
+        iface = gloo_interface_for_one_node()
+        if iface is not None:
+            os.environ["GLOO_SOCKET_IFNAME"] = iface
     dist.init_process_group("nccl" if world.device.startswith("cuda") else "gloo",
                             rank=world.rank, world_size=world.size)
     try:

@@ -186,3 +186,21 @@ def test_class_averaged_loss_terms_average_over_shares_to_the_global_batch():
         assert float((shares[0][0] + shares[1][0]) / 2) == pytest.approx(float(whole), rel=1e-5)
         for k in parts:
             assert (shares[0][1][k] + shares[1][1][k]) / 2 == pytest.approx(parts[k], rel=1e-5, abs=1e-7)
+
+
+def test_gloo_binds_to_loopback_on_one_node(monkeypatch):
+    """All ranks on this machine and no GLOO_SOCKET_IFNAME: gloo is told the loopback interface (it
+    would otherwise bind where the host name resolves, which local connections may not reach);
+    several nodes or the user's own choice: left alone."""
+    from safag.distributed import gloo_interface_for_one_node, loopback_interface
+
+    assert loopback_interface() == "lo"  # Linux names it so; the CI machines are Linux
+    monkeypatch.delenv("GLOO_SOCKET_IFNAME", raising=False)
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "2")
+    assert gloo_interface_for_one_node() == "lo"
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "1")  # two nodes of one rank each
+    assert gloo_interface_for_one_node() is None
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "2")
+    monkeypatch.setenv("GLOO_SOCKET_IFNAME", "eth0")
+    assert gloo_interface_for_one_node() is None
