@@ -71,7 +71,8 @@ def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
 def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=None):
     """Pass 2: integrate every frame marked ``used`` at its pose; ``depths`` are the cropped raw depth
     images from ``track_session``. Returns (mesh, surface points with normals for the frame-to-model
-    refinement or None when cfg.refine is off, timings_s)."""
+    refinement and the pose check, timings_s: the surface's extraction counts as ``refine``, or as
+    ``pose_check`` when cfg.refine is off)."""
     from .fusion import ColorToDepth, TSDFFusion
 
     register_color = ColorToDepth(s.depth_camera, s.color_camera, s.T_kc)
@@ -91,32 +92,79 @@ def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=Non
     mesh = fusion.mesh()
     t_mesh = time.perf_counter() - t0
     t0 = time.perf_counter()
-    surface = fusion.surface() if cfg.refine else None
+    surface = fusion.surface()  # the pose check needs it with cfg.refine off too
+    t_surface = time.perf_counter() - t0
     return mesh, surface, {"fusion_prepare": t_read, "fusion": t_fuse, "mesh_extraction": t_mesh,
-                           "refine": time.perf_counter() - t0}
+                           "refine": t_surface if cfg.refine else 0.0,
+                           **({} if cfg.refine else {"pose_check": t_surface})}
+
+
+def _onto_first_camera(poses, mesh):
+    """The world moved back onto the first tracked camera, ``mesh`` with it (in place). Returns
+    (poses, T_new_old (4, 4): maps the old world into the new one)."""
+    first = next((T for T in poses if T is not None), None)
+    if first is None or np.array_equal(first, np.eye(4)):  # already there (refine off): leave the bits alone
+        return poses, np.eye(4)
+    T0_inv = inv_T(first)
+    mesh.transform(T0_inv)
+    return [None if T is None else T0_inv @ T for T in poses], T0_inv
+
+
+def _refine(tracks, poses, target, cfg: ReconConfig):
+    from .refine import refine_poses_to
+
+    if not cfg.refine or target is None:
+        return list(poses), [None] * len(poses)
+    return refine_poses_to(poses, [t.cloud for t in tracks], target, cfg)
 
 
 def refine_session(tracks, poses, surface, mesh, cfg: ReconConfig):
     """Frame-to-model refinement (recon.refine) of the loop-closed ``poses`` against the fused
-    ``surface``, then the world moved back onto the first tracked camera, ``mesh`` with it (in place).
-    Returns (poses, per-frame translation corrections in metres or None, seconds)."""
-    from .refine import refine_poses
+    ``surface`` (none when cfg.refine is off), then the world moved back onto the first tracked
+    camera, ``mesh`` with it (in place). Returns (poses, per-frame translation corrections in metres
+    or None, seconds)."""
+    from .refine import refine_target
 
     t0 = time.perf_counter()
-    if surface is None:
+    if surface is None or not cfg.refine:
         return poses, [None] * len(poses), 0.0
-    poses, moved = refine_poses(poses, [t.cloud for t in tracks], surface, cfg)
-    first = next((T for T in poses if T is not None), None)
-    if first is not None:
-        T0_inv = inv_T(first)
-        poses = [None if T is None else T0_inv @ T for T in poses]
-        mesh.transform(T0_inv)
+    target = refine_target([t.cloud for t in tracks], poses, surface, cfg)
+    poses, moved = _refine(tracks, poses, target, cfg)
+    poses, _ = _onto_first_camera(poses, mesh)
     return poses, moved, time.perf_counter() - t0
 
 
-def _frame_records(s: Session, poses, tracks, used, moved) -> list[dict]:
+def refine_and_check(tracks, poses, surface, mesh, cfg: ReconConfig):
+    """``refine_session`` plus the pose check (recon.pose_check) of every tracked frame at its final
+    pose against the refinement's target, built once. Returns (poses, per-frame translation
+    corrections in metres or None, per-frame pose_check record or None, the check's summary (frame
+    positions in ``flagged_frames``), {"refine": s, "pose_check": s})."""
+    from .pose_check import check_poses, check_target
+    from .refine import refine_source, refine_target
+
+    t0 = time.perf_counter()
+    target = refine_target([t.cloud for t in tracks], poses, surface, cfg)
+    t_target = time.perf_counter() - t0
+    refined, moved = _refine(tracks, poses, target, cfg)
+    t1 = time.perf_counter()
+    tgt = None if target is None else check_target(np.asarray(target.points), np.asarray(target.normals))
+    src = [None if t.cloud is None else refine_source(t.cloud, cfg)[0] for t in tracks]
+    ok = [None if not cfg.refine or target is None else (T is not None and m is not None)
+          for T, m in zip(poses, moved)]
+    refined_out, T_new_old = _onto_first_camera(refined, mesh)
+    checks, summary = check_poses(src, poses, refined, ok, [t.relocalised for t in tracks], tgt, cfg, T_new_old)
+    t2 = time.perf_counter()
+    # the target serves both steps: without the refinement it is the check's cost
+    t_loop = t1 - t0 - t_target
+    timing = {"refine": t_loop + (t_target if cfg.refine else 0.0),
+              "pose_check": t2 - t1 + (0.0 if cfg.refine else t_target)}
+    return refined_out, moved, checks, summary, timing
+
+
+def _frame_records(s: Session, poses, tracks, used, moved, checks=None) -> list[dict]:
     frames = []
-    for i, (T, t, u, m) in enumerate(zip(poses, tracks, used, moved)):
+    checks = checks or [None] * len(poses)
+    for i, (T, t, u, m, c) in enumerate(zip(poses, tracks, used, moved, checks)):
         reason = t.dropped_reason
         if T is not None and not u:
             reason = f"failed the fusion gate (fitness {t.fitness:.2f}, inlier RMSE {t.inlier_rmse_m * 1000:.1f} mm)"
@@ -125,7 +173,7 @@ def _frame_records(s: Session, poses, tracks, used, moved) -> list[dict]:
                        "inlier_rmse_m": None if not np.isfinite(t.inlier_rmse_m) else float(t.inlier_rmse_m),
                        "dropped_reason": reason, "relocalised": t.relocalised, "degenerate": bool(t.degenerate),
                        "eig_ratio": None if not np.isfinite(t.eig_ratio) else float(t.eig_ratio),
-                       "keyframe": bool(t.is_keyframe), "refine_m": m})
+                       "keyframe": bool(t.is_keyframe), "refine_m": m, "pose_check": c})
     return frames
 
 
@@ -197,13 +245,17 @@ def run(session_dir, cfg: ReconConfig | None = None, progress=None) -> dict:
                                f"(earlier recon outputs kept); see dropped_reason in {failed}; {hint}")
         mesh, surface, t_fuse = fuse_session(s, poses, used, cfg, depths, progress)
         timing.update(t_fuse)
-        poses, moved, t_refine = refine_session(tracks, poses, surface, mesh, cfg)
-        timing["refine"] += t_refine
+        poses, moved, checks, check_summary, t_refine = refine_and_check(tracks, poses, surface, mesh, cfg)
+        for k, v in t_refine.items():
+            timing[k] = timing.get(k, 0.0) + v
+        idx = [int(f["index"]) for f in s.frames]
+        check_summary["flagged_frames"] = [idx[i] for i in check_summary["flagged_frames"]]
         summary["refined"] = sum(m is not None for m in moved)
+        summary["pose_check"] = check_summary
         summary["timing_s"] = timing
         summary["mesh_vertices"] = len(mesh.vertices)
         summary["mesh_triangles"] = len(mesh.triangles)
-        frames = _frame_records(s, poses, tracks, used, moved)
+        frames = _frame_records(s, poses, tracks, used, moved, checks)
         traj = {"frames": frames, "config": config_dict(cfg), "loops": loops, "summary": summary}
         n_tri = len(mesh.triangles)
         write_with_temp(staged.staged("recon/mesh.ply"), lambda p: o3d.io.write_triangle_mesh(p, mesh),

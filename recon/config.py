@@ -166,6 +166,28 @@ class ReconConfig:
     search tree over all of the model is built once per frame, and 6 mm measured as accurate as the
     full 4 mm surface in less than half the time."""
 
+    # ---- pose check (beyond the paper; recon/pose_check.py) ------------------------------
+    pose_check_min_fitness: Fraction = 0.8
+    """Fitness limit of the pose check (share of a frame's refinement source points within
+    refine_max_dist_m of the model at its final pose): the session's median - pose_check_mad_k x
+    1.4826 MAD, capped at this (docs/recon.md, Pose check: clean synthetic frames 0.80-0.99, real
+    tote frames 0.74-0.83, frames of non-flat scenes with a 6 % depth-scale error 0.37-0.82) ..."""
+    pose_check_fitness_floor: Fraction = 0.7
+    """... and at least this: below it a frame is always flagged (under every clean frame measured;
+    a mostly mis-tracked scan has no good median: at 0.6 a frame 71 mm off passed)."""
+    pose_check_mad_k: PositiveFloat = 4.0
+    """k of the pose check's session-relative limits, median -+ k x 1.4826 MAD (KISS-ICP style):
+    fitness below, median |point-to-plane residual| above (clean frames' residuals reached 3.7 MADs;
+    k = 3 flagged 5 of 1020 clean frames, 4 none)."""
+    pose_check_residual_floor_m: PositiveFloat = 0.001
+    """The pose check's residual limit is at least this (the sensor's range noise at 0.3-0.5 m)."""
+    pose_check_prior_floor_m: PositiveFloat = 0.0005
+    """The prior's RMS translation error (the RMS of the session's refinement corrections: 2.4-14.6
+    mm on the development scans) is at least this."""
+    pose_check_prior_floor_deg: PositiveFloat = 0.05
+    """The prior's RMS rotation error (the RMS of the refinement's rotation corrections: 0.19-1.6 deg)
+    is at least this."""
+
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
     voxel_size_m: PositiveFloat = 0.004
     """TSDF voxel size."""

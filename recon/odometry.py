@@ -13,6 +13,7 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from core.se3 import inv_T, make_T, project_to_rotation, rotation_angle_rad
+from core.uncertainty import point_to_plane_hessian as weighted_hessian
 
 from .config import ReconConfig
 from .preprocess import TrackingCloud, plane_to_frame
@@ -49,19 +50,16 @@ def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, cf
 
 def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_normals: np.ndarray,
                            k_m: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Gauss-Newton Hessian of the Tukey-weighted point-to-plane cost over matched pairs.
-
-    ``src_pts_t`` (N, 3) source points already in the target frame, matched to ``tgt_pts``/
-    ``tgt_normals`` (N, 3). Parameters are [L*omega, t] with the rotation about the points' centroid
-    and L their RMS radius, so rotation and translation have the same units (metres).
-    Returns (H (6, 6), centroid (3,), L)."""
-    c = src_pts_t.mean(0)
-    q = src_pts_t - c
-    L = float(np.sqrt((q ** 2).sum(1).mean())) or 1.0
+    """Gauss-Newton Hessian of the Tukey-weighted point-to-plane cost over matched pairs (N, 3) each,
+    source points already in the target frame: core.uncertainty.point_to_plane_hessian with the
+    Tukey biweights of the residuals at ``k_m``. Returns (H (6, 6), centroid (3,), L)."""
     r = ((src_pts_t - tgt_pts) * tgt_normals).sum(1)
-    w = np.where(np.abs(r) < k_m, (1 - (r / k_m) ** 2) ** 2, 0.0)
-    J = np.hstack([np.cross(q, tgt_normals) / L, tgt_normals])
-    return (J * w[:, None]).T @ J, c, L
+    return weighted_hessian(src_pts_t, tgt_pts, tgt_normals, tukey_weights(r, k_m))
+
+
+def tukey_weights(r_m: np.ndarray, k_m: float) -> np.ndarray:
+    """Tukey biweight of residuals (N,) with parameter ``k_m``: (1 - (r/k)^2)^2 inside k, 0 beyond."""
+    return np.where(np.abs(r_m) < k_m, (1 - (r_m / k_m) ** 2) ** 2, 0.0)
 
 
 def hessian_eig_ratio(H: np.ndarray) -> float:

@@ -78,6 +78,21 @@ def facing_camera(target: o3d.geometry.PointCloud, eye_w: np.ndarray) -> o3d.geo
     return out
 
 
+def refine_tukey_k_m(cfg: ReconConfig) -> float:
+    return cfg.tukey_k_m if cfg.refine_tukey_k_m is None else cfg.refine_tukey_k_m
+
+
+def refine_source(cloud: TrackingCloud, cfg: ReconConfig) -> tuple[np.ndarray, int]:
+    """A frame's source points for the refinement and the pose check (camera frame): its coarse
+    tracking cloud, then its table inliers at refine_table_voxel_m when refine_table. Returns
+    ((N, 3), the number of object points, which come first)."""
+    src_pts = np.asarray(cloud.coarse.points)
+    n_obj = len(src_pts)
+    if cfg.refine_table and len(cloud.table_pts):
+        src_pts = np.vstack([src_pts, _voxel(cloud.table_pts, cfg.refine_table_voxel_m)])
+    return src_pts, n_obj
+
+
 def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np.ndarray,
                  cfg: ReconConfig) -> tuple[np.ndarray, float, bool]:
     """One frame registered to the target (world frame, with normals: the model surface, and the
@@ -88,12 +103,9 @@ def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np
     points (the table's many points would make the object's weak directions look weaker still).
     Returns (T_wc refined, fitness, accepted); a result with fitness <= min_fitness or a step beyond
     max_step_m / max_step_deg is not accepted and ``T_wc`` is returned unchanged."""
-    k_m = cfg.tukey_k_m if cfg.refine_tukey_k_m is None else cfg.refine_tukey_k_m
+    k_m = refine_tukey_k_m(cfg)
     est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k_m))
-    src_pts = np.asarray(cloud.coarse.points)
-    n_obj = len(src_pts)
-    if cfg.refine_table and len(cloud.table_pts):
-        src_pts = np.vstack([src_pts, _voxel(cloud.table_pts, cfg.refine_table_voxel_m)])
+    src_pts, n_obj = refine_source(cloud, cfg)
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts))
     res = reg.registration_icp(src, target, cfg.refine_max_dist_m, T_wc, est,
                                reg.ICPConvergenceCriteria(1e-6, 1e-6, cfg.refine_iterations))
@@ -113,24 +125,31 @@ def refine_frame(cloud: TrackingCloud, target: o3d.geometry.PointCloud, T_wc: np
     return T, float(res.fitness), True
 
 
-def refine_poses(poses: list, clouds: list, surface: o3d.geometry.PointCloud,
-                 cfg: ReconConfig) -> tuple[list, list]:
-    """Frame-to-model refinement of every pose (4x4 T_wc or None) with its TrackingCloud (or None)
-    against ``surface``, the fused model's points with normals (world frame); with
-    refine_cull_backfaces each frame sees only the target points facing its camera. The poses stay in the
-    model's world (the caller moves the world back onto the first camera, mesh included).
-    Returns (refined poses, per frame the translation correction in metres, None for a frame without
-    pose or whose refinement was not accepted)."""
+def refine_target(clouds: list, poses: list, surface: o3d.geometry.PointCloud,
+                  cfg: ReconConfig) -> o3d.geometry.PointCloud | None:
+    """The refinement's target (world frame, with normals), built once per session from the poses
+    (4x4 T_wc or None) and TrackingClouds (or None) the model was fused with: the model surface
+    without the table (``model_target``), plus the world table plane's points when refine_table.
+    None when the model has fewer than min_points points."""
     table_w = world_table_plane([None if c is None else c.plane for c in clouds], poses)
     model = model_target(surface, table_w, cfg)
     if len(model.points) < cfg.min_points:
-        return list(poses), [None] * len(poses)
-    target = model
-    if cfg.refine_table and table_w is not None:
-        table = table_target([np.zeros((0, 3)) if c is None else c.table_pts for c in clouds], poses, table_w, cfg)
-        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([np.asarray(model.points), table])))
-        target.normals = o3d.utility.Vector3dVector(np.vstack([np.asarray(model.normals),
-                                                               np.tile(table_w[:3], (len(table), 1))]))
+        return None
+    if not (cfg.refine_table and table_w is not None):
+        return model
+    table = table_target([np.zeros((0, 3)) if c is None else c.table_pts for c in clouds], poses, table_w, cfg)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([np.asarray(model.points), table])))
+    target.normals = o3d.utility.Vector3dVector(np.vstack([np.asarray(model.normals),
+                                                           np.tile(table_w[:3], (len(table), 1))]))
+    return target
+
+
+def refine_poses_to(poses: list, clouds: list, target: o3d.geometry.PointCloud,
+                    cfg: ReconConfig) -> tuple[list, list]:
+    """Every pose (4x4 T_wc or None) with its TrackingCloud (or None) refined against ``target``
+    (``refine_target``); with refine_cull_backfaces each frame sees only the target points facing
+    its camera. Returns (refined poses, per frame the translation correction in metres, None for a
+    frame without pose or whose refinement was not accepted)."""
     out, moved = [], []
     for T, cloud in zip(poses, clouds):
         if T is None or cloud is None:
@@ -142,3 +161,16 @@ def refine_poses(poses: list, clouds: list, surface: o3d.geometry.PointCloud,
         out.append(T2)
         moved.append(float(np.linalg.norm(T2[:3, 3] - T[:3, 3])) if ok else None)
     return out, moved
+
+
+def refine_poses(poses: list, clouds: list, surface: o3d.geometry.PointCloud,
+                 cfg: ReconConfig) -> tuple[list, list]:
+    """Frame-to-model refinement of every pose (4x4 T_wc or None) with its TrackingCloud (or None)
+    against ``surface``, the fused model's points with normals (world frame): ``refine_target``
+    then ``refine_poses_to``. The poses stay in the model's world (the caller moves the world back
+    onto the first camera, mesh included). Returns (refined poses, per frame the translation
+    correction in metres, None for a frame without pose or whose refinement was not accepted)."""
+    target = refine_target(clouds, poses, surface, cfg)
+    if target is None:
+        return list(poses), [None] * len(poses)
+    return refine_poses_to(poses, clouds, target, cfg)

@@ -54,16 +54,55 @@ def unfused_indices(session) -> set[int]:
 
 
 def tracking_flags(session) -> tuple[dict, list]:
-    """From recon/trajectory.json's ``summary.tracking``: {frame index: why its pose is doubtful}
-    for re-localised frames, and the session-wide reasons when recon judged the tracking poor
-    (every label is then flagged). A trajectory older than the record gives neither."""
+    """From recon/trajectory.json: {frame index: why its pose is doubtful} for frames recon
+    re-localised (``summary.tracking``) and frames its pose check flagged (``frames[i].pose_check``,
+    docs/recon.md), and the session-wide reasons when recon judged the tracking poor (every label is
+    then flagged). A trajectory older than either record gives none of it."""
     d = read_json(session.recon_dir / "trajectory.json", "trajectory")
-    tracking = ((d.get("summary") or {}) if isinstance(d, dict) else {}).get("tracking") or {}
+    d = d if isinstance(d, dict) else {}
+    tracking = (d.get("summary") or {}).get("tracking") or {}
     per_frame = {int(i): "recon re-localised this frame: its camera pose may be wrong"
                  for i in tracking.get("relocalised_frames", [])}
+    for f in d.get("frames") or []:
+        check = f.get("pose_check") if isinstance(f, dict) else None
+        if isinstance(check, dict) and check.get("verdict") == "flagged" and "index" in f:
+            why = "; ".join(str(r) for r in check.get("reasons") or []) or "no reason recorded"
+            note = f"recon's pose check flagged this frame ({why}): its camera pose may be wrong"
+            i = int(f["index"])
+            per_frame[i] = f"{per_frame[i]}; {note}" if i in per_frame else note
     poor = [f"recon's tracking was poor: {r}" for r in tracking.get("reasons", [])] \
         if tracking.get("verdict") == "poor" else []
     return per_frame, poor
+
+
+def load_pose_covariances(session) -> dict[int, np.ndarray | None]:
+    """Frame index -> S_wc (6, 6), the covariance of that frame's T_wc from recon's pose check
+    (``frames[i].pose_check.T_wc_cov``; core/uncertainty.py's convention: errors in the world frame,
+    rotation first, rad and m), or None for an untracked frame or a trajectory older than the check."""
+    path = session.recon_dir / "trajectory.json"
+    if not path.is_file():
+        raise SessionError(path, None, "no reconstruction yet", f"run `python cli.py recon {session.root}` first")
+    d = read_json(path, "trajectory")
+    frames = d.get("frames") if isinstance(d, dict) else None
+    if not isinstance(frames, list):
+        raise SessionError(path, "frames", "missing or not a list", "re-run recon")
+    out = {}
+    for i, f in enumerate(frames):
+        if not isinstance(f, dict) or "index" not in f:
+            raise SessionError(path, f"frames[{i}]", "needs an index", "re-run recon")
+        check = f.get("pose_check")
+        S = check.get("T_wc_cov") if isinstance(check, dict) else None
+        if S is not None:
+            try:
+                S = np.asarray(S, np.float64)
+            except (TypeError, ValueError):
+                S = np.zeros(0)
+            if (S.shape != (6, 6) or not np.all(np.isfinite(S)) or not np.allclose(S, S.T, rtol=1e-6, atol=1e-15)
+                    or np.any(np.diag(S) < 0)):
+                raise SessionError(path, f"frames[{i}].pose_check.T_wc_cov",
+                                   "not a 6x6 symmetric covariance of finite numbers", "re-run recon")
+        out[int(f["index"])] = S
+    return out
 
 
 def frame_positions(session) -> dict[int, int]:
