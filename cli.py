@@ -487,12 +487,15 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
 
     out = run_labels(session, _load_config(LabelConfig, config), progress=_gt_bar("labels"))
     for name, s in out["parts"].items():
-        res = s["median_depth_residual_mm"]
+        res, rot95, t95 = s["median_depth_residual_mm"], s.get("median_rot_bound95_deg"), s.get("median_trans_bound95_mm")
+        bound = "unknown (recon or gt object predate it)" if rot95 is None else f"{rot95:.2f} deg / {t95:.1f} mm"
         typer.echo(f"{name}: visible in {s['visible_frames']}/{s['frames']} frames, median depth residual "
-                   f"{'n/a' if res is None else f'{res:.2f} mm'}, {len(s['flagged_frames'])} flagged")
+                   f"{'n/a' if res is None else f'{res:.2f} mm'}, median 95 % bound {bound}, "
+                   f"{len(s['flagged_frames'])} flagged")
         if s["flagged_frames"]:
-            typer.secho(f"warning: {name}: frames {s['flagged_frames'][:10]} disagree with the measured depth; "
-                        "check gt/object.json (use --picks) and the part box", fg=typer.colors.YELLOW, err=True)
+            typer.secho(f"warning: {name}: frames {s['flagged_frames'][:10]} are flagged (their reasons are in "
+                        f"gt/labels/{name}.json); check gt/object.json (use --picks), the part box and recon's "
+                        "pose check", fg=typer.colors.YELLOW, err=True)
     typer.echo(f"{out['frames']} frames in {out['time_s']:.1f} s; BOP export in {session / 'gt' / 'bop'}")
     for r in out.get("tracking_poor", []):
         typer.secho(f"warning: every label is flagged: {r}", fg=typer.colors.YELLOW, err=True)

@@ -223,35 +223,45 @@ def run_session(scene: str, seed: int, work: Path, frames: int | None, scale: fl
     return rec
 
 
-def part_mesh_errors(root: Path, gt: dict, rng) -> list[dict]:
-    """Part boxes from the part meshes (SVD from simulated picks + ICP, class rules) against the truth."""
+def part_from_mesh(root: Path, part: dict, rng) -> dict | None:
+    """``gt part --mesh --picks`` for one true part from its part mesh and simulated picks (hinged
+    classes with their hinge clicked), the part file removed again so the labels' part set stays the
+    truth's. Returns the part definition, None without a part mesh; raises the tool's refusal."""
     import trimesh
 
     import gt_tools
 
+    pm_path = root / "reference" / "parts" / f"{part['name']}.ply"
+    if not pm_path.is_file():
+        return None
+    pm = trimesh.load(pm_path, force="mesh", process=False)
+    T_op, size = np.asarray(part["T_op"]), np.asarray(part["size_m"])
+    write_json_atomic(root / "part_picks_sim.json", simulated_part_picks(pm, T_op, rng))
+    hints = None
+    if part["class"] in ("hinge_door", "hinge_lid"):  # a person clicks both ends of the hinge
+        hints = {"hinge": transform_points(T_op, np.array([[-size[0] / 2, -size[1] / 2, 0],
+                                                          [size[0] / 2, -size[1] / 2, 0]])).tolist()}
+    name = f"{part['name']}__mesh"
+    d = gt_tools.run_part(root, name, part["class"], mesh_path=pm_path, picks_path=root / "part_picks_sim.json",
+                          hints=hints)
+    (root / "gt" / "parts" / f"{name}.json").unlink()
+    return d
+
+
+def part_mesh_errors(root: Path, gt: dict, rng) -> list[dict]:
+    """Part boxes from the part meshes (SVD from simulated picks + ICP, class rules) against the truth."""
     parts_res = []
     for p in gt["objects"][0]["parts"]:
-        pm_path = root / "reference" / "parts" / f"{p['name']}.ply"
-        if not pm_path.is_file():
-            continue
-        pm = trimesh.load(pm_path, force="mesh", process=False)
-        T_op, size = np.asarray(p["T_op"]), np.asarray(p["size_m"])
-        write_json_atomic(root / "part_picks_sim.json", simulated_part_picks(pm, T_op, rng))
-        hints = None
-        if p["class"] in ("hinge_door", "hinge_lid"):  # a person clicks both ends of the hinge
-            hints = {"hinge": transform_points(T_op, np.array([[-size[0] / 2, -size[1] / 2, 0],
-                                                              [size[0] / 2, -size[1] / 2, 0]])).tolist()}
-        name = f"{p['name']}__mesh"
         try:
-            d = gt_tools.run_part(root, name, p["class"], mesh_path=pm_path, picks_path=root / "part_picks_sim.json",
-                                  hints=hints)
+            d = part_from_mesh(root, p, rng)
         except ToolkitError as e:  # recorded, not fatal: one part's refusal is a result too
             parts_res.append({"part": p["name"], "class": p["class"], "error": str(e)})
             continue
-        (root / "gt" / "parts" / f"{name}.json").unlink()  # keep the labels' part set as the truth's
-        e = pose_errors(np.asarray(d["T_op"]), T_op, p["class"])
+        if d is None:
+            continue
+        e = pose_errors(np.asarray(d["T_op"]), np.asarray(p["T_op"]), p["class"])
         parts_res.append({"part": p["name"], "class": p["class"], **e,
-                          "size_err_mm": float(np.abs(np.asarray(d["size_m"]) - size).max() * 1000)})
+                          "size_err_mm": float(np.abs(np.asarray(d["size_m"]) - np.asarray(p["size_m"])).max() * 1000)})
     return parts_res
 
 

@@ -13,12 +13,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
-ORDER = ["recon", "gt", "safag", "eval", "batch"]
+ORDER = ["recon", "gt", "gt_uncertainty", "safag", "eval", "batch"]
 
 # result file -> the code whose change makes it stale
 MEASURES = {
     "recon": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "gt": ["gt_tools", "recon", "synth"],
+    "gt_uncertainty": ["gt_tools", "recon", "synth", "core/uncertainty.py"],
     "safag": ["safag", "synth", "core/gapart.py"],
     "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline", "core/gapart.py"],
     "batch": ["pipeline", "recon", "gt_tools", "eval", "safag", "core"],
@@ -44,6 +45,10 @@ HEADLINES = [
      lambda v: v <= 250),
     ("gt", "gt: object registrations correct", lambda d: 100 * d["success"] / d["n"], "%", "100", lambda v: v >= 100),
     ("gt", "gt: picks, rotation error median", lambda d: d["picks_rot_median_deg"], "deg", "<= 0.5", lambda v: v <= 0.5),
+    ("gt_uncertainty", "gt: labels inside their 95 % bound (held-out seeds, picks), rotation",
+     lambda d: 100 * d["modes"]["picks"]["overall"]["rot_0.95"], "%", "90-98", lambda v: 90 <= v <= 98),
+    ("gt_uncertainty", "gt: labels inside their 95 % bound (held-out seeds, picks), translation",
+     lambda d: 100 * d["modes"]["picks"]["overall"]["trans_0.95"], "%", "90-98", lambda v: 90 <= v <= 98),
     ("safag", "SAFAG network alone, seen, mean rot (SAFAG protocol)",
      lambda d: d["seen"]["safag_network_only"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
     ("safag", "SAFAG network alone, unseen, mean rot (SAFAG protocol)",

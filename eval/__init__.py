@@ -21,7 +21,7 @@ from core.io import StagedOutputs, read_json, write_json_atomic, write_text_atom
 from core.lock import writes_session
 from core.repeatable import repeatable
 
-from .scoring import is_flagged, score_frames, summarize_scores, visible_frames
+from .scoring import is_flagged, label_uncertainty_summary, score_frames, summarize_scores, visible_frames
 from .segment import part_points_from_mask, sample_points
 
 
@@ -38,6 +38,8 @@ class EvalConfig:
     refine_predictions: bool = False  # also score each predictions file with the refiner (safag/refine) as "NAME + refiner"
     baseline: bool = True  # also score the box-fit baseline (safag/baseline.py, rules, no network) wherever the
                            # oracle segmentation runs: the floor a learned method has to beat, on the same points
+    resolve_fraction: float = 0.5  # an accuracy's limits must be >= 1 / this times the labels' 95 % bounds
+                                   # (their 95th percentile per class) to count as resolved (docs/uncertainty.md)
     n_gallery: int = 8  # frames drawn in the report
     gallery_width_px: int = 640  # the drawn frames are scaled to this width
 
@@ -255,7 +257,8 @@ def run(session_dir, cfg: EvalConfig = EvalConfig(), checkpoint=None, prediction
     scores = {"session": str(session.root), "method": head["name"], "config": config_dict(cfg),
               "segmentation": SEGMENTATION if items else "the predictions files' own",
               "summary": head["summary"], "frames": head["frames"], "missing": head["missing"],
-              "methods": methods, "refiner": refiner, "skipped": skipped, "review": _review_counts(labels)}
+              "methods": methods, "refiner": refiner, "skipped": skipped, "review": _review_counts(labels),
+              "label_uncertainty": label_uncertainty_summary(labels, head["frames"], cfg.resolve_fraction)}
     html = build_report_html(scores, gallery, f"GAPart pose evaluation: {session.root.resolve().name}")
     with StagedOutputs(out.parent, f"eval-{out.name}", [f"{out.name}/{n}" for n in EVAL_OUTPUTS]) as staged:
         if model:

@@ -136,14 +136,19 @@ def _fmt(v, digits=2) -> str:
     return f"{v:.{digits}f}"
 
 
-def _acc(v) -> str:
+def _acc(v, unresolved: bool = False) -> str:
     if v is None or not np.isfinite(v):
         return "<td>&ndash;</td>"
     cls = "good" if v >= 0.8 else "bad" if v < 0.3 else ""
+    if unresolved:  # the labels' own uncertainty is too large for this threshold (docs/uncertainty.md)
+        return f'<td class="{cls} unresolved" title="the labels cannot resolve this accuracy">{100 * v:.1f}&dagger;</td>'
     return f'<td class="{cls}">{100 * v:.1f}</td>'
 
 
-def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str, pooled: dict | None = None) -> str:
+def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str, pooled: dict | None = None,
+           unresolved: dict | None = None) -> str:
+    """``unresolved``: {row name: accuracy keys the labels cannot resolve}, marked with a dagger."""
+    unresolved = unresolved or {}
     head = (f"<tr><th>{first_col}</th><th>frames</th><th>R<sub>e</sub> (&deg;)</th><th>R<sub>e</sub> SAFAG (&deg;)</th>"
             "<th>T<sub>e</sub> (cm)</th>" + "".join(f"<th>{int(d)}&deg;{int(m * 100)}cm (%)</th>" for d, m in THRESHOLDS)
             + "<th>flagged</th><th>missing</th></tr>")
@@ -151,7 +156,7 @@ def _table(rows: list[tuple[str, dict]], mean: dict | None, first_col: str, pool
     for name, s in rows:
         body.append(f"<tr><td>{html.escape(name)}</td><td>{s.get('n', 0)}</td><td>{_fmt(s.get('rot_err_deg'))}</td>"
                     f"<td>{_fmt(s.get('rot_err_safag_deg'))}</td><td>{_fmt(s.get('trans_err_cm'))}</td>"
-                    + "".join(_acc(s.get(k)) for k in THRESHOLD_KEYS)
+                    + "".join(_acc(s.get(k), k in unresolved.get(name, ())) for k in THRESHOLD_KEYS)
                     + f"<td>{s.get('n_flagged', 0)}</td><td>{s.get('n_missing', 0)}</td></tr>")
     if mean and mean.get("n_classes"):
         body.append(f'<tr class="mean"><td>mean over {mean["n_classes"]} classes</td><td></td>'
@@ -194,6 +199,43 @@ def _methods_section(methods: list[dict]) -> str:
             f"<table>{head}{body}</table></section>")
 
 
+def _unresolved(scores: dict) -> dict:
+    per = (scores.get("label_uncertainty") or {}).get("per_class", {})
+    return {c: {k for k, ok in (e.get("resolves") or {}).items() if not ok} for c, e in per.items()}
+
+
+def _label_uncertainty_section(scores: dict) -> str:
+    """Per class the method's median errors beside the labels' own 95 % bounds, and the accuracies
+    the labels cannot resolve."""
+    lu = scores.get("label_uncertainty") or {}
+    per = lu.get("per_class") or {}
+    if not per:
+        return ""
+    head = ("<tr><th>class</th><th>frames</th><th>method R<sub>e</sub> median (&deg;)</th>"
+            "<th>labels' rotation 95 % bound: median / p95 (&deg;)</th><th>method T<sub>e</sub> median (mm)</th>"
+            "<th>labels' translation 95 % bound: median / p95 (mm)</th><th>accuracies the labels cannot resolve</th></tr>")
+    body = []
+    names = dict(zip(THRESHOLD_KEYS, (f"{int(d)}&deg;{int(m * 100)}cm" for d, m in THRESHOLDS)))
+    for c, e in per.items():
+        if not e.get("n_with_uncertainty"):
+            body.append(f"<tr><td>{html.escape(c)}</td><td>{e['n']}</td><td>{_fmt(e['model_rot_err_median_deg'])}</td>"
+                        f"<td>unknown</td><td>{_fmt(e['model_trans_err_median_mm'], 1)}</td><td>unknown</td>"
+                        "<td>(labels without uncertainty: re-run gt labels)</td></tr>")
+            continue
+        bad = [names[k] for k, ok in e["resolves"].items() if not ok]
+        body.append(f"<tr><td>{html.escape(c)}</td><td>{e['n']}</td><td>{_fmt(e['model_rot_err_median_deg'])}</td>"
+                    f"<td>{_fmt(e['label_rot_bound95_median_deg'])} / {_fmt(e['label_rot_bound95_p95_deg'])}</td>"
+                    f"<td>{_fmt(e['model_trans_err_median_mm'], 1)}</td>"
+                    f"<td>{_fmt(e['label_trans_bound95_median_mm'], 1)} / {_fmt(e['label_trans_bound95_p95_mm'], 1)}</td>"
+                    f"<td class=\"{'bad' if bad else 'good'}\">{', '.join(bad) or 'none'}</td></tr>")
+    frac = lu.get("resolve_fraction", 0.5)
+    return (f"<section><h2>Label uncertainty</h2><table>{head}{''.join(body)}</table><p class=\"note\">Each label carries "
+            f"a 95 % bound on its own rotation and translation error (docs/uncertainty.md). An accuracy counts as resolved "
+            f"for a class when the 95th percentile of its labels' bounds is at most {frac:g} of the accuracy's limits; "
+            f"unresolved accuracies are marked &dagger; in the tables: there the labels, not the method, may decide "
+            f"whether a frame counts.</p></section>")
+
+
 def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
     """The report page. ``scores`` as eval writes to scores.json; ``gallery`` a list of {"jpeg": bytes,
     "caption": str, "flagged": bool} (colour frames with the boxes drawn on)."""
@@ -232,12 +274,13 @@ def build_report_html(scores: dict, gallery: list[dict], title: str) -> str:
 <header><h1>{html.escape(title)}</h1><p>method: {html.escape(str(scores.get('method')))} &middot; {' &middot; '.join(notes)}</p>{seg_line}</header>
 <main>
 {_methods_section(scores.get("methods", []))}
-<section><h2>Per class: {html.escape(str(scores.get('method')))}</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class', summ['overall'])}
+<section><h2>Per class: {html.escape(str(scores.get('method')))}</h2>{_table(list(summ['per_class'].items()), summ['mean_over_classes'], 'class', summ['overall'], _unresolved(scores))}
 <p class="note">R<sub>e</sub>: symmetry-aware rotation error (CONVENTIONS.md); R<sub>e</sub> SAFAG: the SAFAG code's protocol;
 T<sub>e</sub>: distance between box centres. Accuracy: fraction of frames within both limits (the paper's AP);
 a frame without a prediction counts as outside every limit. Class rows: that class's part-frames pooled. Mean row: the
 mean over classes, every class weighed alike, as the paper reports it. Last row: every part-frame pooled (the class
 with the most frames weighs most).</p>{_ACC_KEY}</section>
+{_label_uncertainty_section(scores)}
 <section><h2>Per part</h2>{_table(parts, None, 'part')}<p class="note">Each row: that part's frames pooled.</p></section>
 <section class="plots"><h2>Errors</h2>{plots}</section>
 <section><h2>Sample frames</h2><p class="note key">colour image through T<sub>kc</sub>:

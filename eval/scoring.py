@@ -80,3 +80,36 @@ def summarize_scores(rows: list[dict], missing: list[dict]) -> dict:
     mean["n_classes"] = len(scored)
     return {"per_part": per_part, "per_class": per_class, "mean_over_classes": mean,
             "overall": _summary(rows, len(missing))}
+
+
+def label_uncertainty_summary(labels: dict, rows: list[dict], resolve_fraction: float) -> dict:
+    """Per class, the labels' own 95 % bounds (gt labels' ``uncertainty``, docs/uncertainty.md) over the
+    scored frames ``rows``, beside the method's errors there, and which accuracies the labels can
+    resolve: a threshold (d deg, m metres) is resolved when the 95th percentile of the labels'
+    rotation bound is at most ``resolve_fraction`` * d and that of the translation bound at most
+    ``resolve_fraction`` * m (a label error up to that moves no frame across the threshold unless
+    the frame's own error is already within that margin of it). Classes whose labels carry no
+    uncertainty (written before it was recorded) get ``n_with_uncertainty`` 0 and no verdicts."""
+    from core.pose_errors import THRESHOLDS
+
+    frames = {(n, int(f["index"])): f for n, lab in labels.items() for f in visible_frames(lab)}
+    out = {}
+    for cls in dict.fromkeys(r["class"] for r in rows):
+        rs = [r for r in rows if r["class"] == cls]
+        us = [frames[(r["part"], r["index"])].get("uncertainty") for r in rs]
+        us = [u for u in us if u]
+        entry = {"n": len(rs), "n_with_uncertainty": len(us),
+                 "model_rot_err_median_deg": float(np.median([r["rot_err_deg"] for r in rs])),
+                 "model_trans_err_median_mm": float(np.median([r["trans_err_m"] for r in rs]) * 1000)}
+        if us:
+            rot = np.array([u["rot_bound95_deg"] for u in us])
+            trans = np.array([u["trans_bound95_mm"] for u in us])
+            entry.update({"label_rot_bound95_median_deg": float(np.median(rot)),
+                          "label_rot_bound95_p95_deg": float(np.percentile(rot, 95)),
+                          "label_trans_bound95_median_mm": float(np.median(trans)),
+                          "label_trans_bound95_p95_mm": float(np.percentile(trans, 95))})
+            entry["resolves"] = {k: bool(entry["label_rot_bound95_p95_deg"] <= resolve_fraction * d
+                                         and entry["label_trans_bound95_p95_mm"] <= resolve_fraction * m * 1000)
+                                 for k, (d, m) in zip(THRESHOLD_KEYS, THRESHOLDS)}
+        out[cls] = entry
+    return {"resolve_fraction": resolve_fraction, "per_class": out}

@@ -73,6 +73,7 @@ class PartConfig:
     extract_margin_m: float = 0.005
     extract_depth_band_m: float = 0.01
     extract_normal_tol_deg: float = 30.0
+    extract_plane_sd_m: float = 0.001  # depth sd of an extracted surface (its mesh's own noise): docs/uncertainty.md
 
 
 @dataclass(frozen=True)
@@ -86,3 +87,9 @@ class LabelConfig:
     frame_stride: int = 1            # label every n-th frame (1: all; more for a quick check)
     write_masks: bool = True
     write_bop: bool = True
+    # label uncertainty (docs/uncertainty.md): each link's raw covariance times its factor squared
+    uncertainty_scales: tuple = (6.50, 0.159, 1.0)  # sd factors of T_wc, T_wo, T_op (fitted: bench_uncertainty.py)
+    uncertainty_floor: tuple = (0.0749, 0.423)  # (deg, mm): sd of an isotropic floor in the camera frame (fitted)
+    uncertainty_inflation: tuple = (1.33, 1.06)  # (rotation, translation) sd factors that make 95 % hold (fitted)
+    uncertainty_flag_deg: float = 2.5  # rotation 95 % bound above this: flagged (half of 5deg2cm's 5 deg)
+    uncertainty_flag_mm: float = 10.0  # translation 95 % bound above this: flagged (half of 5deg2cm's 2 cm)

@@ -8,8 +8,8 @@ import numpy as np
 
 from core.config import config_dict
 from core.errors import ToolkitError
-from core.formats import (Session, check_name, frame_positions, load_mesh, load_object, load_parts, load_trajectory,
-                          load_review, rel_or_abs, resolve, tracking_flags, unfused_indices)
+from core.formats import (Session, check_name, frame_positions, load_mesh, load_object, load_parts, load_pose_covariances,
+                          load_trajectory, load_review, rel_or_abs, resolve, tracking_flags, unfused_indices)
 from core.gapart import get_class
 from core.io import StagedOutputs, read_json, write_json_atomic, write_png_atomic
 from core.lock import writes_session
@@ -17,7 +17,7 @@ from core.repeatable import repeatable
 from core.se3 import inv_T, transform_points
 
 from . import labels as L
-from . import localize, parts, picks as P, register
+from . import localize, parts, picks as P, register, uncertainty as UG
 from .config import LabelConfig, ObjectConfig, PartConfig
 
 PICKS_HINT = ("define picks: `python cli.py gt pick SESSION --reference MESH` (or write the JSON by hand, "
@@ -56,7 +56,12 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
         res = register.register_from_picks(ref_o, scene_w, obs_w, ref, dist, cfg, cfg.picks_frame_weighted)
     else:
         res = register.register_automatic(obs_w, loc.plane_w, ref, dist, cfg, T_all[:, :3, 3])
+    # the voxel union (each surface once), not the frame-weighted points: those repeat a surface per frame
+    S_wo, cov_details = UG.registration_covariance(
+        loc.object_pts_w, transform_points(res.T_wo, ref.pts), ref.normals @ res.T_wo[:3, :3].T, res.T_wo[:3, 3],
+        cfg.icp_max_dist_m[-1])
     out = {"reference_mesh": rel_or_abs(reference, s.root), "T_wo": res.T_wo, "method": res.method,
+           "T_wo_cov": S_wo, "T_wo_cov_details": cov_details,
            "fitness": res.quality.fitness, "inlier_rmse_m": res.quality.inlier_rmse_m,
            "median_dist_m": res.quality.median_dist_m, "suspect": res.suspect, "reasons": res.reasons,
            "hint": PICKS_HINT if res.suspect else None,
@@ -79,8 +84,9 @@ def _load_hints(hints) -> dict | None:
 
 
 def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
-    """T_o_m (part mesh frame -> object frame) and its fit quality: SVD from picks then ICP, or
-    without picks the better of identity and FPFH + RANSAC, each refined by ICP."""
+    """(method, T_o_m (part mesh frame -> object frame), its fit quality, its covariance or None):
+    SVD from picks then ICP, or without picks the better of identity and FPFH + RANSAC, each refined
+    by ICP."""
     ref = register.sample_mesh(ref_mesh, cfg.reference_points * 4, 0)
     obs = register.sample_mesh(part_mesh, cfg.reference_points, 1).pts
     dist = register.SurfaceDistance(ref_mesh)
@@ -100,7 +106,9 @@ def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
         q = register.fit_quality(dist, obs, T, cfg.inlier_dist_m)
         if best is None or q.fitness > best[2].fitness:
             best = (method, T, q)
-    return best
+    method, T, q = best
+    S_om, _ = UG.registration_covariance(transform_points(T, obs), ref.pts, ref.normals, T[:3, 3], cfg.icp_max_dist_m[-1])
+    return method, T, q, S_om
 
 
 @writes_session
@@ -126,6 +134,7 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
             raise ToolkitError(f"{gapartnet}: link {link!r} is a {cat!r}, not a {cls.name!r}; fix --class")
         T_op, size = parts.box_from_gapartnet(entry["bbox"])
         out.update({"T_op": T_op, "size_m": size, "mesh": None, "method": "gapartnet_annotation",
+                    "T_op_cov": np.zeros((6, 6)), "T_op_cov_source": "annotation, taken as exact",
                     "source": {"annotation": str(Path(gapartnet).resolve()), "link": link}})
     else:
         obj = load_object(s)
@@ -133,11 +142,13 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
         if mesh_path is not None:
             part_mesh = load_mesh(mesh_path, "part mesh")
             pairs = P.load_picks(picks_path) if picks_path is not None else None
-            method, T_om, q = align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg)
+            method, T_om, q, S_om = align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg)
             pts_o = transform_points(T_om, np.asarray(part_mesh.vertices))
             T_op, size = parts.canonical_box(pts_o, cls, hints, ref_mesh, np.asarray(part_mesh.faces))
             suspect = q.fitness < cfg.min_fitness
             out.update({"T_op": T_op, "size_m": size, "mesh": str(Path(mesh_path).resolve()), "T_o_mesh": T_om,
+                        "T_op_cov": None if S_om is None else UG.moved_covariance(T_om, S_om, T_op),
+                        "T_op_cov_source": "part-mesh registration (point-to-plane fit)",
                         "method": method, "fitness": q.fitness, "inlier_rmse_m": q.inlier_rmse_m,
                         "suspect": bool(suspect),
                         "reasons": [f"part mesh fits the reference poorly (fitness {q.fitness:.2f}); give --picks"] if suspect else []})
@@ -170,12 +181,19 @@ def run_part(session_dir, name: str, cls_name: str, gapartnet: Path | None = Non
 
             write_bytes_atomic(mesh_out, sub.export(file_type="ply"))
             out.update({"T_op": T_op, "size_m": size, "mesh": rel_or_abs(mesh_out, s.root), "T_o_mesh": np.eye(4),
+                        "T_op_cov": UG.extract_covariance(T_op, size, margin, cfg.extract_plane_sd_m),
+                        "T_op_cov_source": "extraction margin and plane (coarse, not calibrated)",
                         "method": "extract", "faces": int(len(faces)), "plane_normal_o": n,
                         "source": {"extract": str(Path(extract).resolve())}})
         out["hints"] = hints
     out["config"] = config_dict(cfg)
     write_json_atomic(s.gt_dir / "parts" / f"{name}.json", out)
     return out
+
+
+def _covariance(value) -> np.ndarray | None:
+    """A stored 6x6 covariance, or None when the file predates it (or the fit had too few points)."""
+    return None if value is None else np.asarray(value, np.float64).reshape(6, 6)
 
 
 def _part_faces(part: dict, ref_mesh, root, cfg: LabelConfig) -> np.ndarray:
@@ -210,6 +228,8 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
     part_list = load_parts(s)
     ref_mesh = load_mesh(resolve(obj["reference_mesh"], s.root), "reference mesh")
     T_wo = np.asarray(obj["T_wo"], np.float64)
+    S_wc_by_frame = load_pose_covariances(s)
+    S_wo = _covariance(obj.get("T_wo_cov"))
     verts_w = transform_points(T_wo, np.asarray(ref_mesh.vertices))
     whole = L.Renderer(verts_w, ref_mesh.faces)
     info = []
@@ -218,7 +238,7 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
         if not faces.any():
             raise ToolkitError(f"part {p['name']}: no reference-mesh face lies in its box/mesh; check gt/parts/{p['name']}.json")
         info.append({"part": p, "obj_id": k, "faces": faces, "alone": L.Renderer(verts_w, ref_mesh.faces[faces]),
-                     "frames": [], "cls": get_class(p["class"])})
+                     "frames": [], "cls": get_class(p["class"]), "S_op": _covariance(p.get("T_op_cov"))})
     cam, pos = s.depth_camera, frame_positions(s)
     scene_camera, scene_gt, scene_info = {}, {}, {}
     indices = [i for i in sorted(pos) if i in traj][::max(1, int(cfg.frame_stride))]
@@ -235,7 +255,11 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
         scene_gt[str(i)], scene_info[str(i)] = [], []
         for it in info:
             p = it["part"]
-            T_cp = inv_T(T_wc) @ T_wo @ np.asarray(p["T_op"], np.float64)
+            T_op = np.asarray(p["T_op"], np.float64)
+            T_cp = inv_T(T_wc) @ T_wo @ T_op
+            u = None if it["S_op"] is None else UG.label_uncertainty(
+                T_wc, S_wc_by_frame.get(i), T_wo, S_wo, T_op, it["S_op"], cfg.uncertainty_scales,
+                cfg.uncertainty_floor, cfg.uncertainty_inflation)
             ad, _ = it["alone"].render(cam, T_wc)
             lab = L.label_frame(depth, rd, rf, it["faces"], ad, cfg.agree_tol_m)
             n_vis = int(lab.visible.sum())
@@ -244,10 +268,11 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
                 reasons.append(f"depth residual {lab.depth_residual_mm:.1f} mm > {cfg.residual_flag_mm} mm")
             if lab.rendered_px >= cfg.min_visible_px and lab.agree_fract is not None and lab.agree_fract < 0.5:
                 reasons.append(f"only {lab.agree_fract:.0%} of the part's pixels agree with the measured depth")
+            reasons += UG.uncertainty_reasons(u, cfg.uncertainty_flag_deg, cfg.uncertainty_flag_mm)
             it["frames"].append({"index": i, "T_cp": T_cp, "visible_px": n_vis, "depth_residual_mm": lab.depth_residual_mm,
                                  "depth_bias_mm": lab.depth_bias_mm, "rendered_px": lab.rendered_px,
                                  "agree_fract": lab.agree_fract, "px_count_all": int(lab.all_mask.sum()),
-                                 "tracked": True, "flagged": bool(reasons), "reasons": reasons})
+                                 "tracked": True, "flagged": bool(reasons), "reasons": reasons, "uncertainty": u})
             if cfg.write_masks:
                 write_png_atomic(staged.staged(f"gt/masks/{p['name']}/{i:06d}.png"), lab.visible.astype(np.uint8) * 255)
             scene_gt[str(i)].append(L.bop_gt_entry(T_cp, it["obj_id"]))
@@ -256,7 +281,11 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
     for it in info:
         p, fr = it["part"], it["frames"]
         res = [f["depth_residual_mm"] for f in fr if f.get("depth_residual_mm") is not None and f["visible_px"] >= cfg.min_visible_px]
+        bounds = [(f["uncertainty"]["rot_bound95_deg"], f["uncertainty"]["trans_bound95_mm"])
+                  for f in fr if f.get("uncertainty") and f["visible_px"] >= cfg.min_visible_px]
         summ = {"frames": len(fr), "visible_frames": sum(f["visible_px"] > 0 for f in fr),
+                "median_rot_bound95_deg": float(np.median([b[0] for b in bounds])) if bounds else None,
+                "median_trans_bound95_mm": float(np.median([b[1] for b in bounds])) if bounds else None,
                 "flagged_frames": [f["index"] for f in fr if f["flagged"]],
                 "median_depth_residual_mm": float(np.median(res)) if res else None}
         summary[p["name"]] = summ

@@ -170,7 +170,7 @@ def test_object_with_picks_and_pixel_picks(sess, tmp_path):
                "--gapartnet-annotation", work / "reference/link_annotation_gapartnet.json", "--link", "link_handle")
     assert r.exit_code == 0, r.output
     r = invoke("gt", "labels", work)
-    assert r.exit_code == 0 and "disagree with the measured depth" in r.output, r.output
+    assert r.exit_code == 0 and "are flagged (their reasons are in" in r.output, r.output
     lab = json.loads((work / "gt/labels/handle.json").read_text())
     res = [f["depth_residual_mm"] for f in lab["frames"] if f["visible_px"] >= 50]
     assert np.median(res) > 4.0 and lab["summary"]["flagged_frames"], res  # vs ~0.7 mm when right

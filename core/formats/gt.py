@@ -22,8 +22,9 @@ def check_name(name: str) -> str:
     return name
 
 
-def load_trajectory(session) -> dict[int, np.ndarray | None]:
-    """Frame index -> T_wc (4x4) or None (untracked) from recon/trajectory.json."""
+def _trajectory_frames(session) -> tuple:
+    """(path, [(position, frame dict)]) of recon/trajectory.json, each frame checked to be a dict
+    with an index."""
     path = session.recon_dir / "trajectory.json"
     if not path.is_file():
         raise SessionError(path, None, "no reconstruction yet", f"run `python cli.py recon {session.root}` first")
@@ -31,10 +32,17 @@ def load_trajectory(session) -> dict[int, np.ndarray | None]:
     frames = d.get("frames") if isinstance(d, dict) else None
     if not isinstance(frames, list):
         raise SessionError(path, "frames", "missing or not a list", "re-run recon")
-    out = {}
     for i, f in enumerate(frames):
         if not isinstance(f, dict) or "index" not in f:
             raise SessionError(path, f"frames[{i}]", "needs an index", "re-run recon")
+    return path, list(enumerate(frames))
+
+
+def load_trajectory(session) -> dict[int, np.ndarray | None]:
+    """Frame index -> T_wc (4x4) or None (untracked) from recon/trajectory.json."""
+    path, frames = _trajectory_frames(session)
+    out = {}
+    for i, f in frames:
         T = f.get("T_wc")
         if T is not None:
             T = np.asarray(T, np.float64)
@@ -79,17 +87,9 @@ def load_pose_covariances(session) -> dict[int, np.ndarray | None]:
     """Frame index -> S_wc (6, 6), the covariance of that frame's T_wc from recon's pose check
     (``frames[i].pose_check.T_wc_cov``; core/uncertainty.py's convention: errors in the world frame,
     rotation first, rad and m), or None for an untracked frame or a trajectory older than the check."""
-    path = session.recon_dir / "trajectory.json"
-    if not path.is_file():
-        raise SessionError(path, None, "no reconstruction yet", f"run `python cli.py recon {session.root}` first")
-    d = read_json(path, "trajectory")
-    frames = d.get("frames") if isinstance(d, dict) else None
-    if not isinstance(frames, list):
-        raise SessionError(path, "frames", "missing or not a list", "re-run recon")
+    path, frames = _trajectory_frames(session)
     out = {}
-    for i, f in enumerate(frames):
-        if not isinstance(f, dict) or "index" not in f:
-            raise SessionError(path, f"frames[{i}]", "needs an index", "re-run recon")
+    for i, f in frames:
         check = f.get("pose_check")
         S = check.get("T_wc_cov") if isinstance(check, dict) else None
         if S is not None:
