@@ -328,6 +328,11 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
                f"{s.get('refined', 0)} refined against the model")
     typer.echo(f"mesh: {s['mesh_vertices']} vertices -> {s['mesh']}\ntrajectory -> {s['trajectory']}")
     _warn_tracking(s["tracking"])
+    flagged = (s.get("pose_check") or {}).get("flagged_frames") or []
+    if flagged:
+        typer.secho(f"warning: the pose check flagged {_frames(len(flagged))} ({_frame_list(flagged)}): their poses "
+                    "disagree with the fused model (reasons in trajectory.json, frames[i].pose_check); `gt labels` "
+                    "flags their labels", fg=typer.colors.YELLOW, err=True)
 
 
 @app.command("recon-check")

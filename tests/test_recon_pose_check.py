@@ -254,16 +254,20 @@ def test_gt_labels_flags_the_pose_check_s_frames(corrupted):
 
 
 def test_the_check_repeats_exactly(corrupted, tmp_path):
-    """A second recon of a copy gives the same verdicts and covariances, bit for bit (recon stays
-    repeatable: the check's tree queries run on one thread, core/repeatable.py)."""
-    import recon
+    """A second recon of a copy, through the CLI in its own process, gives the same verdicts and
+    covariances, bit for bit (recon stays repeatable: the check's tree queries run on one thread,
+    core/repeatable.py), and warns naming the flagged frames."""
+    from conftest import run_cli
 
     copy = tmp_path / "copy"
     shutil.copytree(corrupted, copy, ignore=shutil.ignore_patterns("recon", "gt", ".stamp-*"))
-    recon.run(copy)
+    res = run_cli("recon", copy)
+    assert res.returncode == 0, res.stderr
     a, b = (json.loads((r / "recon" / "trajectory.json").read_text()) for r in (corrupted, copy))
     assert [f["pose_check"] for f in a["frames"]] == [f["pose_check"] for f in b["frames"]]
     assert a["summary"]["pose_check"] == b["summary"]["pose_check"]
+    flagged = a["summary"]["pose_check"]["flagged_frames"]
+    assert f"the pose check flagged {len(flagged)} frames ({', '.join(map(str, flagged))})" in res.stderr, res.stderr
 
 
 def test_an_old_trajectory_without_the_check_still_loads(tmp_path):
