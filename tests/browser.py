@@ -26,3 +26,18 @@ def wait_for(cond, timeout_s: float = 60.0, what: str = "condition") -> None:
 
 def launch(playwright):
     return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+
+
+def fill_until(locator, text: str, cond, timeout_s: float = 120.0, what: str = "the typed text") -> None:
+    """Type ``text`` into an input until ``cond`` (the server has it) holds. A value the server
+    pushes for the page's previous step (e.g. a field reset on a new frame) may reach the browser
+    after the typing and undo it on a slow machine: then type again, not wait forever."""
+    t0 = time.monotonic()
+    while True:
+        locator.fill(text, force=True, timeout=60_000)
+        try:
+            wait_for(cond, min(15.0, timeout_s), what)
+            return
+        except AssertionError:
+            if time.monotonic() - t0 > timeout_s:
+                raise

@@ -9,7 +9,7 @@ from core import formats
 from core.errors import ToolkitError
 from eval.scoring import score_frames
 from eval_scene import make_session
-from browser import free_port, launch, wait_for
+from browser import fill_until, free_port, launch, wait_for
 
 
 
@@ -83,8 +83,7 @@ def test_review_page_in_a_browser(tmp_path):
             wait_for(lambda: page_state.current == 1, what="frame 1")
             # viser's label points at another element than its input: find the input beside the label
             note = page.locator("xpath=//label[text()='note']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input")
-            note.fill("box off", force=True, timeout=60_000)
-            wait_for(lambda: page_state.note.value == "box off", what="the note")
+            fill_until(note, "box off", lambda: page_state.note.value == "box off", what="the note")
             press("Reject")
             wait_for(lambda: 1 in page_state.decisions, what="the decision")
             press("Next flagged")  # frame 3 is the flagged one
