@@ -108,7 +108,8 @@ def test_a_slide_along_a_ridge_is_the_worst_direction_and_within_the_bound():
     S = pose_covariance(fit, T_ref[:3, 3], prior_covariance(sd_m, sd_rad))
     lam, vec = np.linalg.eigh(S[3:, 3:])
     assert abs(vec[0, -1]) > 0.99  # worst translation direction: along the ridge
-    assert 0.9 < np.sqrt(lam[-1]) / (sd_m / np.sqrt(3)) <= 1.0  # as free as the prior says
+    # as free as the prior says, never freer (1e-9: an exact equality, computed in floating point)
+    assert 0.9 < np.sqrt(lam[-1]) / (sd_m / np.sqrt(3)) <= 1.0 + 1e-9
     assert np.sqrt(lam[-2]) < 0.05 * np.sqrt(lam[-1])  # every other direction held by the model
     e = pose_error(T_ref, T_true)
     assert 0.0035 < np.linalg.norm(e[3:]) < 0.0045
