@@ -6,8 +6,17 @@ with and without loop closure, of Open3D's RGB-D odometry (``compute_rgbd_odomet
 defaults, frame to frame, chained) on the same frames, the ratio; milliseconds per frame by step;
 the symmetric Chamfer distance of the fused mesh to the true object (synthetic only).
 Synthetic sessions are rendered once into --cache (about 6 minutes each on 2 cores) and re-used.
-Run: .venv/bin/python benchmarks/bench_recon.py [--seeds 101,102,103,104,105] [--frames 120]
-     [--skip-open3d] [--no-tote] [--cache DIR] [--quick]   (--quick: one seed, no Open3D)
+
+Section ``long`` (results/recon_long.md): bounded cost and memory on a 1000-frame session (8 orbits
+of the drawer cabinet at 640x480, the size of the sequence reported in issue 15) and on a
+failure-heavy one (its first 500 frames with 80 frames of a bucket spliced in: tracking lost
+for 20 s). Each runs `recon.run` in its own process (its own peak memory): tracking and fusion
+milliseconds per frame over the first and the last 100 frames and their ratio (target <= 1.2), the
+per-session steps, peak memory (target <= 2 GB), ATE against the truth; for the lost stretch the
+per-frame cost before, during and after it and the global registrations it ran.
+
+Run: .venv/bin/python benchmarks/bench_recon.py [--sections scans,long] [--seeds 101,102,103,104,105]
+     [--frames 120] [--skip-open3d] [--no-tote] [--cache DIR] [--quick]   (--quick: one seed, no Open3D)
 """
 from __future__ import annotations
 
@@ -239,7 +248,7 @@ def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
         lines += ["", "Milliseconds per frame at " + syn[0]["size"] + " (mean over the synthetic sessions; "
                   "preprocess = read + crop + plane + downsample, icp = tracking incl. normals of keyframes and "
                   "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read colour and "
-                  "register it to depth (depth is kept from tracking), fusion = TSDF integration, mesh_extraction once per scan, "
+                  "register it to depth, read and crop the depth again (it is not kept from tracking), fusion = TSDF integration, mesh_extraction once per scan, "
                   "refine = the model's surface points + frame-to-model ICP of every frame):", "",
                   "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
                   "| " + " | ".join(f"{np.mean([r['ms_per_frame'][k] for r in syn]):.1f}" for k in keys) + " |",
@@ -252,7 +261,188 @@ def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
     return "\n".join(lines)
 
 
+# ---- section "long": bounded cost and memory ------------------------------------------------------
+
+LONG = {"scene": "drawer_cabinet", "seed": 201, "frames": 1000, "orbits": 8, "resolution_scale": 0.625}
+OTHER = {"scene": "bucket", "seed": 202, "frames": 80, "resolution_scale": 0.625}  # the lost stretch: round, unlike the cabinet
+LOST = {"frames": 500, "start": 250}  # the failure-heavy session: LONG's first 500 frames, OTHER's at 250-329
+WINDOW = 100  # frames compared at the start and the end
+
+
+def synth_long(cache: Path, spec: dict) -> Path:
+    """Render (in a subprocess) or re-use a session of ``spec`` (scene, seed, frames, SynthConfig fields)."""
+    import json
+
+    synth_cfg = {k: v for k, v in spec.items() if k not in ("scene", "seed", "frames")}
+    root = cache / (f"{spec['scene']}_s{spec['seed']}_f{spec['frames']}_" + "_".join(f"{k}{v}" for k, v in synth_cfg.items()))
+    if not (root / ".done").is_file():
+        cfg_file = cache / f"{root.name}.json"
+        cfg_file.write_text(json.dumps(synth_cfg))
+        subprocess.run([sys.executable, str(REPO / "cli.py"), "capture", "synth", str(root), "--scene", spec["scene"],
+                        "--frames", str(spec["frames"]), "--seed", str(spec["seed"]), "--config", str(cfg_file),
+                        "--overwrite"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        (root / ".done").touch()
+    return root
+
+
+def lost_stretch_session(cache: Path, base: Path, other: Path, n: int, start: int) -> Path:
+    """A session of ``base``'s first ``n`` frames whose frames ``start`` .. ``start`` + len(other) - 1
+    show ``other``'s frames instead (the camera pointed at another object, which no keyframe saw).
+    Images are symbolic links; the truth stays ``base``'s (those frames are left out of the ATE)."""
+    import json
+    import os
+
+    root = cache / f"lost_{base.name}_n{n}_at{start}_{other.name}"
+    root.mkdir(parents=True, exist_ok=True)
+    for name, target in (("depth", base / "depth"), ("color", base / "color"), ("other_depth", other / "depth"),
+                         ("other_color", other / "color")):
+        if not (root / name).exists():
+            os.symlink(target, root / name)
+    data = json.loads((base / "session.json").read_text())
+    m = len(json.loads((other / "session.json").read_text())["frames"])
+    if start + m > n:
+        raise ValueError(f"{other.name}'s {m} frames do not fit at {start} in {n} frames")
+    data["frames"], data["ground_truth"]["T_wc"] = data["frames"][:n], data["ground_truth"]["T_wc"][:n]
+    for j in range(m):
+        f = data["frames"][start + j]
+        f["depth"], f["color"] = f"other_depth/{j:06d}.png", f"other_color/{j:06d}.png"
+    data["ground_truth"]["objects"] = []  # the object's reference files are not linked
+    (root / "session.json").write_text(json.dumps(data))
+    return root
+
+
+def long_worker(root: Path, out: Path) -> None:
+    """Run `recon.run` on ``root`` (this process does nothing else: its peak memory is recon's) and
+    write per-frame times (from the progress callback), step times, counts and peak memory to
+    ``out``. Global registrations are counted by wrapping ``recon.odometry.global_register``."""
+    import json
+
+    import recon
+    from recon import odometry
+
+    stamps = {"tracking": [], "fusion": []}
+    global_at = []
+    real = odometry.global_register
+
+    def counted(*args):
+        global_at.append(len(stamps["tracking"]))  # the frame being tracked
+        return real(*args)
+
+    odometry.global_register = counted
+    t0 = time.perf_counter()
+    summary = recon.run(root, progress=lambda stage, done, total: stamps[stage].append(time.perf_counter()))
+    wall = time.perf_counter() - t0
+    fusion_start = stamps["tracking"][-1] + summary["timing_s"]["loop_closure"]
+    out.write_text(json.dumps({
+        "wall_s": wall, "peak_rss_mb": peak_rss_mb(), "summary": summary, "global_registration_frames": global_at,
+        "tracking_ms": (1000 * np.diff([t0] + stamps["tracking"])).tolist(),
+        "fusion_ms": (1000 * np.diff([fusion_start] + stamps["fusion"])).tolist()}))
+
+
+def long_session(root: Path, lost: range | None = None) -> dict:
+    """One session through `long_worker` in a subprocess; figures of its first and last WINDOW
+    frames (and of the ``lost`` stretch)."""
+    import json
+
+    from core.formats import Session
+    from recon.evaluate import ate
+
+    out = root.parent / f"{root.name}.worker.json"
+    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--long-worker", str(root), str(out)], check=True)
+    w = json.loads(out.read_text())
+    s = Session.load(root)
+    traj = json.loads((root / "recon" / "trajectory.json").read_text())
+    poses = [None if f["T_wc"] is None else np.array(f["T_wc"]) for f in traj["frames"]]
+    gt = s.gt_T_wc()
+    lost = lost or range(0)
+    keep = [i for i in range(len(s)) if i not in lost]
+    err, _, per_frame = ate([poses[i] for i in keep], gt[keep])
+    trk, fus = np.array(w["tracking_ms"]), np.array(w["fusion_ms"])
+    ts, n = w["summary"]["timing_s"], len(s)
+    row = {"session": root.name, "frames": n, "size": f"{s.depth_camera.width_px}x{s.depth_camera.height_px}",
+           "wall_s": w["wall_s"], "peak_rss_mb": w["peak_rss_mb"],
+           "tracking_first_ms": float(trk[:WINDOW].mean()), "tracking_last_ms": float(trk[-WINDOW:].mean()),
+           "fusion_first_ms": float(fus[:WINDOW].mean()), "fusion_last_ms": float(fus[-WINDOW:].mean()),
+           "per_session_s": {k: ts[k] for k in ("loop_closure", "mesh_extraction", "refine", "pose_check")},
+           "keyframes": w["summary"]["keyframes"], "loop_edges": w["summary"]["loop_edges"],
+           "tracked": w["summary"]["tracked"], "relocalised": w["summary"]["relocalised"],
+           "global_registrations": len(w["global_registration_frames"]),
+           "ate_m": err, "ate_max_m": float(per_frame.max()), "ate_frames": len(per_frame)}
+    row["tracking_ratio"] = row["tracking_last_ms"] / row["tracking_first_ms"]
+    row["frame_ratio"] = ((row["tracking_last_ms"] + row["fusion_last_ms"])
+                          / (row["tracking_first_ms"] + row["fusion_first_ms"]))
+    if len(lost):
+        a, b = lost.start, lost.stop
+        after = next((i for i in range(b, n) if poses[i] is not None), None)
+        row["lost"] = {"frames": [a, b - 1], "before_ms": float(trk[max(a - WINDOW, 0):a].mean()),
+                       "during_ms": float(trk[a:b].mean()), "during_max_ms": float(trk[a:b].max()),
+                       "after_ms": float(trk[b:b + WINDOW].mean()),
+                       "global_registrations": sum(a <= f < b for f in w["global_registration_frames"]),
+                       "posed": sum(poses[i] is not None for i in lost),
+                       "back_at_frame": after}
+    return row
+
+
+def long_report(rows: list[dict], wall_s: float) -> str:
+    from recon.config import ReconConfig
+
+    c = ReconConfig()
+    lines = [f"`recon.run` with the defaults (relocalise_every {c.relocalise_every}, relocalise_global_every "
+             f"{c.relocalise_global_every}, "
+             f"relocalise_keyframes {c.relocalise_keyframes}), each session in its own process. Synthetic "
+             f"{LONG['scene']} (seed {LONG['seed']}), {LONG['orbits']} orbits in {LONG['frames']} frames, "
+             f"depth at resolution_scale {LONG['resolution_scale']}; the failure-heavy session is its first "
+             f"{LOST['frames']} frames with {OTHER['frames']} frames of a {OTHER['scene']} (seed {OTHER['seed']}) "
+             f"at {LOST['start']}-{LOST['start'] + OTHER['frames'] - 1}. Per frame: tracking = read + crop + "
+             "tracking cloud + ICP + re-localisation; fusion = read the depth again + colour + TSDF. "
+             "ATE: rigid alignment, RMSE, over the frames of the scanned object (the spliced frames left out).\n",
+             f"| session | size | frames tracked | tracking ms/frame first {WINDOW} / last {WINDOW} (ratio) | "
+             f"fusion ms/frame first / last | frame ratio | loop closure / mesh / refine / pose check s | "
+             "keyframes | loops | reloc. | global reg. | peak MB | ATE mm (max) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p = r["per_session_s"]
+        lines.append(
+            f"| {r['session']} | {r['size']} | {r['tracked']}/{r['frames']} | {r['tracking_first_ms']:.0f} / "
+            f"{r['tracking_last_ms']:.0f} ({r['tracking_ratio']:.2f}) | {r['fusion_first_ms']:.0f} / "
+            f"{r['fusion_last_ms']:.0f} | {r['frame_ratio']:.2f} | {p['loop_closure']:.1f} / {p['mesh_extraction']:.1f} / "
+            f"{p['refine']:.1f} / {p['pose_check']:.1f} | {r['keyframes']} | {r['loop_edges']} | {r['relocalised']} | "
+            f"{r['global_registrations']} | {r['peak_rss_mb']:.0f} | {r['ate_m'] * 1000:.2f} ({r['ate_max_m'] * 1000:.1f}) |")
+    for r in rows:
+        if "lost" in r:
+            L = r["lost"]
+            lines += ["", f"Lost stretch of {r['session']} (frames {L['frames'][0]}-{L['frames'][1]}): tracking "
+                          f"{L['before_ms']:.0f} ms/frame over the {WINDOW} frames before, {L['during_ms']:.0f} during "
+                          f"(worst frame {L['during_max_ms']:.0f}), {L['after_ms']:.0f} over the {WINDOW} after; "
+                          f"{L['global_registrations']} global registrations during it; {L['posed']} of its frames "
+                          f"given a pose; tracking back at frame {L['back_at_frame']}."]
+    big = rows[0]
+    lines += ["", f"Verdict: per-frame cost of the last {WINDOW} frames "
+                  f"{'within' if big['frame_ratio'] <= 1.2 else 'NOT within'} 1.2x of the first {WINDOW} "
+                  f"({big['frame_ratio']:.2f}x, tracking + fusion); peak memory {big['peak_rss_mb']:.0f} MB "
+                  f"({'met' if big['peak_rss_mb'] <= 2048 else 'MISSED'}: target <= 2 GB for {big['frames']} frames). "
+                  f"Wall time of the section: {wall_s / 60:.1f} min (rendering excluded)."]
+    return "\n".join(lines)
+
+
+def run_long(cache: Path) -> None:
+    base = synth_long(cache, LONG)
+    other = synth_long(cache, OTHER)
+    lost = lost_stretch_session(cache, base, other, LOST["frames"], LOST["start"])
+    t0 = time.perf_counter()
+    rows = [long_session(base)]
+    print(rows[-1], flush=True)
+    rows.append(long_session(lost, range(LOST["start"], LOST["start"] + OTHER["frames"])))
+    print(rows[-1], flush=True)
+    wall = time.perf_counter() - t0
+    write_result("recon_long", "Reconstruction: bounded cost and memory on long sessions", long_report(rows, wall),
+                 {"rows": rows, "wall_s": wall, "long": LONG, "other": OTHER, "lost": LOST})
+
+
 def main() -> None:
+    if len(sys.argv) == 4 and sys.argv[1] == "--long-worker":  # internal: one session of section "long"
+        long_worker(Path(sys.argv[2]), Path(sys.argv[3]))
+        return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", default="101,102,103,104,105", help="one seed per scene, in SCENES order")
     ap.add_argument("--frames", type=int, default=120)
@@ -265,7 +455,13 @@ def main() -> None:
                          "recon.json (it does not depend on our code; it takes ~30 of the ~40 minutes)")
     ap.add_argument("--rerender", action="store_true",
                     help="rewrite recon.md from the rows in results/recon.json (no measuring)")
+    ap.add_argument("--sections", default="scans,long",
+                    help="comma-separated: scans (the 120-frame scans and the tote: results/recon.md), "
+                         "long (1000-frame and lost-tracking sessions: results/recon_long.md)")
     a = ap.parse_args()
+    sections = set(a.sections.split(","))
+    if not sections <= {"scans", "long"}:
+        ap.error(f"--sections: unknown {', '.join(sorted(sections - {'scans', 'long'}))}; choose scans, long")
     if a.rerender:
         import json
 
@@ -276,9 +472,16 @@ def main() -> None:
                 + d.get("note", "") + report(d["rows"], d["wall_s"], d["peak_rss_mb"]))
         write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy", body, d)
         return
+    a.cache.mkdir(parents=True, exist_ok=True)
+    if "long" in sections:
+        run_long(a.cache)
+    if "scans" in sections:
+        run_scans(a)
+
+
+def run_scans(a) -> None:
     seeds = [int(x) for x in a.seeds.split(",")][: 1 if a.quick else None]
     skip = a.skip_open3d or a.quick
-    a.cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rows = []
     for k, seed in enumerate(seeds):

@@ -26,28 +26,43 @@ def _progress(progress, stage: str, done: int, total: int) -> None:
         progress(stage, done, total)
 
 
+class CroppedDepth:
+    """Each frame's cropped depth in the session's raw uint16 units (cropped readings 0), read from
+    the session and cropped when asked (``preprocess.crop_raw_depth``, as the tracking pass did).
+    The fusion pass reads each frame once more instead of every frame's depth being kept from the
+    tracking pass: 0.6 MB a frame at 640x480, 1.5 MB at 1024x768, over 1.5 GB for a 1000-frame session."""
+
+    def __init__(self, s: Session, cfg: ReconConfig):
+        self.s, self.cfg = s, cfg
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        from .preprocess import crop_raw_depth
+
+        return crop_raw_depth(self.s.read_depth_raw(i), self.s.depth_scale_m, self.s.depth_camera, self.cfg)[1]
+
+
 def track_session(s: Session, cfg: ReconConfig, progress=None):
     """Pass 1: read and crop every depth frame, track it. Returns (FrameTrack list, Tracker, timings_s,
-    cropped depth per frame). The cropped depth is kept as the session's raw uint16 units (2 bytes a
-    pixel, cropped readings 0) so fusion need not read and crop every PNG a second time."""
+    the cropped depth per frame as a ``CroppedDepth``, which reads it from the session again when
+    the fusion pass asks)."""
     from .odometry import Tracker
-    from .preprocess import crop_depth, tracking_cloud
+    from .preprocess import crop_raw_depth, tracking_cloud
 
     cam = s.depth_camera
-    scale = np.float32(s.depth_scale_m)
     tracker = Tracker(cfg)
-    tracks, depths, t_pre, t_icp = [], [], 0.0, 0.0
+    tracks, t_pre, t_icp = [], 0.0, 0.0
     for i in range(len(s)):
         t0 = time.perf_counter()
-        raw = s.read_depth_raw(i)
-        depth_m = crop_depth(raw.astype(np.float32) * scale, cam, cfg)
-        depths.append(np.where(depth_m > 0, raw, np.uint16(0)))
+        depth_m, _ = crop_raw_depth(s.read_depth_raw(i), s.depth_scale_m, cam, cfg)
         cloud = tracking_cloud(depth_m, cam, cfg, tracker.plane_hint(i))
         t1 = time.perf_counter()
         tracks.append(tracker.track(i, cloud))
         t_pre, t_icp = t_pre + t1 - t0, t_icp + time.perf_counter() - t1
         _progress(progress, "tracking", i + 1, len(s))
-    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}, depths
+    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}, CroppedDepth(s, cfg)
 
 
 def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
@@ -68,13 +83,15 @@ def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):
     return poses, loops
 
 
-def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=None):
-    """Pass 2: integrate every frame marked ``used`` at its pose; ``depths`` are the cropped raw depth
-    images from ``track_session``. Returns (mesh, surface points with normals for the frame-to-model
-    refinement and the pose check, timings_s: the surface's extraction counts as ``refine``, or as
-    ``pose_check`` when cfg.refine is off)."""
+def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths=None, progress=None):
+    """Pass 2: integrate every frame marked ``used`` at its pose; ``depths[i]`` gives frame i's
+    cropped raw depth (a ``CroppedDepth`` from ``track_session``, the default, or a list of
+    arrays). Returns (mesh, surface points with normals for the frame-to-model refinement and the
+    pose check, timings_s: the surface's extraction counts as ``refine``, or as ``pose_check`` when
+    cfg.refine is off; reading and cropping the depth counts as ``fusion_prepare``)."""
     from .fusion import ColorToDepth, TSDFFusion
 
+    depths = CroppedDepth(s, cfg) if depths is None else depths
     register_color = ColorToDepth(s.depth_camera, s.color_camera, s.T_kc)
     scale = np.float32(s.depth_scale_m)
     fusion = TSDFFusion(s.depth_camera, cfg)
@@ -82,10 +99,11 @@ def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths, progress=Non
     for i in range(len(s)):
         if used[i]:
             t0 = time.perf_counter()
-            depth_m = depths[i].astype(np.float32) * scale  # same values crop_depth gave in pass 1
+            raw = depths[i]  # one frame at a time: a CroppedDepth reads it from the session now
+            depth_m = raw.astype(np.float32) * scale  # same values crop_depth gave in pass 1
             rgb = register_color(s.read_color(i), depth_m)
             t1 = time.perf_counter()
-            fusion.integrate(depths[i], rgb, poses[i], 1.0 / s.depth_scale_m)  # raw uint16: no float copies
+            fusion.integrate(raw, rgb, poses[i], 1.0 / s.depth_scale_m)  # raw uint16: no float copies
             t_read, t_fuse = t_read + t1 - t0, t_fuse + time.perf_counter() - t1
         _progress(progress, "fusion", i + 1, len(s))
     t0 = time.perf_counter()

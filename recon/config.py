@@ -78,7 +78,18 @@ class ReconConfig:
     keyframe_fitness: Fraction = 0.3
     """See keyframe_step_deg."""
     relocalise_keyframes: int = 6
-    """A frame that fails is retried against this many recent keyframes, then by global registration."""
+    """A frame that fails is retried against this many keyframes, those whose cameras lie nearest the
+    predicted camera (not the most recent: on a session of several loops the nearest may be a loop
+    older), then by global registration."""
+    relocalise_every: PositiveInt = 5
+    """After a frame whose re-localisation failed, the next relocalise_every - 1 frames are not
+    re-localised (each is still registered to the current keyframe, and dropped when that fails):
+    while tracking stayed lost every frame retried every candidate keyframe, ~25 s a frame at
+    640x480 (docs/recon.md, Bounded cost and memory)."""
+    relocalise_global_every: PositiveInt = 10
+    """Global registration (FPFH + RANSAC) runs for at most one frame in this many; a frame that fails
+    sooner after the last one tries only the nearest keyframes. It costs seconds, and while tracking
+    stayed lost every frame paid it (docs/recon.md, Bounded cost and memory)."""
     relocalise_min_fitness: Fraction = 0.6
     """A re-localisation is accepted only with at least this fitness (a wrong one derails the rest)."""
     max_lost_fraction: Fraction = 0.2

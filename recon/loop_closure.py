@@ -16,17 +16,25 @@ reg = o3d.pipelines.registration
 def loop_candidates(T_wk: list[np.ndarray], cfg: ReconConfig) -> list[tuple[int, int]]:
     """Keyframe pairs (i, j), j - i >= loop_min_gap, whose camera centres are within loop_max_dist_m
     and whose optical axes differ by less than loop_max_angle_deg (by the current estimates).
-    Per keyframe j at most two: the oldest such i (the longest loop) and the nearest one."""
+    Per keyframe j at most two: the oldest such i (the longest loop) and the nearest one. The pairs
+    within reach come from a KD-tree over the camera centres (all pairs were tested before: O(K^2),
+    ~1 s at 1000 keyframes), so the cost grows with the pairs that are near, not with K^2."""
+    if len(T_wk) == 0:
+        return []
     pos = np.array([T[:3, 3] for T in T_wk])
     axis = np.array([T[:3, 2] for T in T_wk])
     cos_max = np.cos(np.radians(cfg.loop_max_angle_deg))
+    near = cKDTree(pos).query_ball_point(pos, cfg.loop_max_dist_m)  # within the distance, inclusive
     out = []
     for j in range(len(T_wk)):
-        ok = [i for i in range(j - cfg.loop_min_gap + 1)
-              if np.linalg.norm(pos[i] - pos[j]) < cfg.loop_max_dist_m and axis[i] @ axis[j] > cos_max]
-        if ok:
-            nearest = min(ok, key=lambda i: np.linalg.norm(pos[i] - pos[j]))
-            out += [(i, j) for i in sorted({ok[0], nearest})]
+        i = np.sort(np.asarray(near[j], dtype=np.int64))
+        i = i[i <= j - cfg.loop_min_gap]
+        d = np.linalg.norm(pos[i] - pos[j], axis=1)
+        keep = (d < cfg.loop_max_dist_m) & (axis[i] @ axis[j] > cos_max)
+        i, d = i[keep], d[keep]
+        if len(i):
+            nearest = int(i[np.argmin(d)])  # the first of equal distances, as min() took
+            out += [(a, j) for a in sorted({int(i[0]), nearest})]
     return out
 
 

@@ -34,18 +34,26 @@ def fine_tukey_k_m(cfg: ReconConfig) -> float:
     return cfg.tukey_k_m if cfg.tukey_k_fine_m is None else cfg.tukey_k_fine_m
 
 
-def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, cfg: ReconConfig) -> reg.RegistrationResult:
-    """Coarse-then-fine point-to-plane ICP with a Tukey kernel; returns the fine stage's result
-    (transformation maps source into target)."""
+def icp_two_stage(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray,
+                  cfg: ReconConfig) -> tuple[reg.RegistrationResult, bool]:
+    """Coarse-then-fine point-to-plane ICP with a Tukey kernel (transformation maps source into
+    target). Returns (the fine stage's result, True), or (the coarse stage's, False) when that one
+    matched at most min_fitness of its points: the fine stage, at half the distance, then fails the
+    gate as well (of 95 such registrations of a lost stretch none reached 0.2 there, best 0.18),
+    and a failing registration is the slowest kind (no early convergence, searches that find
+    nothing: 2.4 s against ~0.1 s for a frame that tracks at 640x480, three quarters of it fine)."""
     tgt.ensure_normals()
     T = np.asarray(T_init, dtype=np.float64)
     res = None
-    for (s, t), dist, iters, k in zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)), cfg.icp_max_dist_m,
-                                      cfg.icp_iterations, (cfg.tukey_k_m, fine_tukey_k_m(cfg))):
+    for stage, ((s, t), dist, iters, k) in enumerate(zip(((src.coarse, tgt.coarse), (src.fine, tgt.fine)),
+                                                         cfg.icp_max_dist_m, cfg.icp_iterations,
+                                                         (cfg.tukey_k_m, fine_tukey_k_m(cfg)))):
         est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k))
         res = reg.registration_icp(s, t, dist, T, est, reg.ICPConvergenceCriteria(1e-6, 1e-6, iters))
         T = np.asarray(res.transformation)
-    return res
+        if stage == 0 and res.fitness <= cfg.min_fitness:
+            return res, False
+    return res, True
 
 
 def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_normals: np.ndarray,
@@ -96,10 +104,10 @@ def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior
              cfg: ReconConfig) -> IcpResult:
     """Two-stage ICP of ``src`` onto ``tgt`` from ``T_init``; weak directions from ``T_prior``
     (source -> target, None: keep ICP's solution)."""
-    res = icp_two_stage(src, tgt, T_init, cfg)
+    res, fine = icp_two_stage(src, tgt, T_init, cfg)
     T = rigid(np.asarray(res.transformation))
     corr = np.asarray(res.correspondence_set)
-    if len(corr) < 6:
+    if len(corr) < 6 or not fine:  # stopped after the coarse stage: failed, no Hessian needed
         return IcpResult(T, float(res.fitness), float(res.inlier_rmse), 0.0, False)
     p = np.asarray(src.fine.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     H, c, L = point_to_plane_hessian(p, np.asarray(tgt.fine.points)[corr[:, 1]],
@@ -114,13 +122,20 @@ def register(src: TrackingCloud, tgt: TrackingCloud, T_init: np.ndarray, T_prior
     return IcpResult(T2, fitness, rmse, ratio, degenerate)
 
 
+def fpfh_features(cloud: TrackingCloud, cfg: ReconConfig):
+    """FPFH features of the coarse cloud (normals computed first), kept on ``cloud``: a keyframe is
+    the target of every global registration near it, and its features do not change."""
+    if cloud.fpfh is None:
+        v = 2 * cfg.track_voxel_m
+        cloud.ensure_normals()
+        cloud.fpfh = reg.compute_fpfh_feature(cloud.coarse, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
+    return cloud.fpfh
+
+
 def global_register(src: TrackingCloud, tgt: TrackingCloud, cfg: ReconConfig) -> np.ndarray:
     """FPFH + RANSAC on the coarse clouds (no initial guess); returns T_ts (source -> target)."""
     v = 2 * cfg.track_voxel_m
-    src.ensure_normals()
-    tgt.ensure_normals()
-    feats = [reg.compute_fpfh_feature(p.coarse, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
-             for p in (src, tgt)]
+    feats = [fpfh_features(p, cfg) for p in (src, tgt)]
     o3d.utility.random.seed(0)
     res = reg.registration_ransac_based_on_feature_matching(
         src.coarse, tgt.coarse, feats[0], feats[1], True, 3 * v,
@@ -128,6 +143,15 @@ def global_register(src: TrackingCloud, tgt: TrackingCloud, cfg: ReconConfig) ->
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(3 * v)],
         reg.RANSACConvergenceCriteria(100000, 0.999))
     return np.asarray(res.transformation)
+
+
+def nearest_keyframes(eyes_w: np.ndarray, eye_w: np.ndarray, n: int) -> list[int]:
+    """Ids of the ``n`` keyframes whose camera centres (K, 3), world frame, lie nearest ``eye_w``
+    (3,), nearest first (equal distances: the newer first). O(K) per call; K stays in the hundreds."""
+    if len(eyes_w) == 0 or n <= 0:
+        return []
+    d = np.linalg.norm(np.asarray(eyes_w) - eye_w, axis=1)
+    return [int(k) for k in np.lexsort((-np.arange(len(d)), d))[:n]]
 
 
 @dataclass
@@ -152,7 +176,8 @@ class FrameTrack:
     keyframe: int | None = None
     T_kf_c: np.ndarray | None = None
     is_keyframe: bool = False
-    cloud: TrackingCloud | None = None  # kept for the frame-to-model refinement (recon.refine)
+    cloud: TrackingCloud | None = None  # for the frame-to-model refinement (recon.refine); without its
+    # fine cloud unless a keyframe (TrackingCloud.for_refinement: later passes read only the rest)
 
 
 def rigid(T: np.ndarray) -> np.ndarray:
@@ -174,6 +199,10 @@ class Tracker:
     _last: tuple | None = None  # (frame position, T_wc) of the last tracked frame
     _velocity: np.ndarray = field(default_factory=lambda: np.eye(4))  # camera motion per frame
     _plane_w: np.ndarray | None = None  # the table plane in the world, from the last frame that saw it
+    _pos: int = 0  # position of the frame being tracked
+    _global_at: int | None = None  # position of the last frame that ran global registration
+    _failed_at: int | None = None  # position of the last frame whose re-localisation failed
+    global_registrations: int = 0  # how many ran (reported; the budget is relocalise_global_every)
 
     def predict(self, pos: int) -> np.ndarray | None:
         """Constant-velocity prediction of T_wc for frame ``pos`` (None before the first frame)."""
@@ -193,7 +222,16 @@ class Tracker:
                 and r.inlier_rmse_m < self.cfg.max_inlier_rmse_m)
 
     def track(self, pos: int, cloud: TrackingCloud) -> FrameTrack:
+        """Track the frame at position ``pos``. A frame that does not become a keyframe keeps only
+        what the later passes read of its cloud (``TrackingCloud.for_refinement``)."""
+        out = self._track(pos, cloud)
+        if out.cloud is not None and not out.is_keyframe:
+            out.cloud = out.cloud.for_refinement()
+        return out
+
+    def _track(self, pos: int, cloud: TrackingCloud) -> FrameTrack:
         cfg = self.cfg
+        self._pos = pos
         if len(cloud) < cfg.min_points:
             return FrameTrack(None, dropped_reason=f"too few points after cropping and plane removal "
                                                    f"({len(cloud)} < min_points {cfg.min_points})")
@@ -211,11 +249,23 @@ class Tracker:
         r = register(cloud, kf.cloud, T_kc_prior, T_kc_prior, cfg)
         step_m, step_deg = _step(T_kc_prior, r.T_ts)
         relocalised, why = None, None
-        failed = not self._good(r) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
+        # after dropped frames the prediction is the last good pose, however long ago: resuming there
+        # is a re-localisation and needs its fitness (a frame of another object that fitted 0.28
+        # after 21 lost frames was taken, and the rest of the session followed it: ATE 293 mm)
+        resume = cfg.relocalise_min_fitness if gap > 1 else None
+        failed = not self._good(r, resume) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
         if failed or r.fitness < cfg.relocalise_min_fitness:  # lost, or a doubtful local minimum
             why = (f"fitness {r.fitness:.2f}, inlier RMSE {r.inlier_rmse_m * 1000:.1f} mm, "
                    f"{step_m * 1000:.0f} mm / {step_deg:.1f} deg from the prediction")
-            kid2, r2 = self._relocalise(cloud, T_prior)
+            if not self.relocalise_allowed():
+                if failed:
+                    return FrameTrack(None, dropped_reason=f"tracking lost ({why}); re-localisation paused "
+                                                           f"(relocalise_every: the last failed at frame {self._failed_at})")
+                kid2, r2 = None, None
+            else:
+                kid2, r2 = self._relocalise(cloud, T_prior)
+                if r2 is None:
+                    self._failed_at = pos
             if r2 is not None and (failed or (r2.fitness > r.fitness + 0.05 and self._near(kid2, r2, T_prior))):
                 kid, r, kf = kid2, r2, self.keyframes[kid2]
                 relocalised = f"against keyframe {kid} (frame {kf.frame}) after {why}"
@@ -244,12 +294,33 @@ class Tracker:
         step_m, step_deg = _step(inv_T(self.keyframes[kid].T_wc) @ T_prior, r.T_ts)
         return step_m <= self.cfg.max_step_m and step_deg <= self.cfg.max_step_deg
 
+    def relocalise_candidates(self, T_prior: np.ndarray) -> list[int]:
+        """The keyframes a failing frame is retried against: the relocalise_keyframes whose cameras
+        are nearest the predicted camera centre (``nearest_keyframes``), nearest first. The newest
+        ones were tried before; on a session of several loops the camera may be lost where an
+        older loop left keyframes, and the newest may be far from where it is."""
+        eyes = np.array([kf.T_wc[:3, 3] for kf in self.keyframes])
+        return nearest_keyframes(eyes, T_prior[:3, 3], self.cfg.relocalise_keyframes)
+
+    def relocalise_allowed(self) -> bool:
+        """Whether the frame being tracked may be re-localised: no re-localisation failed in the last
+        relocalise_every - 1 frames. While tracking stays lost each one retried every candidate
+        keyframe, registrations that fail slowly (~25 s a frame at 640x480 with the global one)."""
+        return self._failed_at is None or self._pos - self._failed_at >= self.cfg.relocalise_every
+
+    def global_allowed(self) -> bool:
+        """Whether the frame being tracked may run global registration: none ran in the last
+        relocalise_global_every - 1 frames (it costs seconds; while tracking stays lost every
+        frame would pay it)."""
+        return self._global_at is None or self._pos - self._global_at >= self.cfg.relocalise_global_every
+
     def _relocalise(self, cloud: TrackingCloud, T_prior: np.ndarray):
-        """Retry against recent keyframes from the prediction and from each keyframe's own pose,
-        then globally (FPFH + RANSAC) against the latest. Returns (keyframe id, IcpResult) or (None, None)."""
+        """Retry against the nearest keyframes (``relocalise_candidates``) from the prediction and
+        from each keyframe's own pose, then, within the budget (``global_allowed``), globally (FPFH +
+        RANSAC) against the nearest. Returns (keyframe id, IcpResult) or (None, None)."""
         cfg = self.cfg
-        ids = list(range(len(self.keyframes)))[::-1][:cfg.relocalise_keyframes]
-        for kid in ids:  # newest first; the first keyframe that gives an acceptable pose wins
+        ids = self.relocalise_candidates(T_prior)
+        for kid in ids:  # nearest first; the first keyframe that gives an acceptable pose wins
             kf = self.keyframes[kid]
             best = None
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
@@ -259,7 +330,10 @@ class Tracker:
                     best = r
             if best is not None:
                 return kid, best
+        if not ids or not self.global_allowed():
+            return None, None
         kid = ids[0]
+        self._global_at, self.global_registrations = self._pos, self.global_registrations + 1
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
         if self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio:

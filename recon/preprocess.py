@@ -29,6 +29,15 @@ def crop_depth(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> np.
     return np.where(keep, depth_m, np.float32(0.0))
 
 
+def crop_raw_depth(raw: np.ndarray, depth_scale_m: float, cam: PinholeCamera,
+                   cfg: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's (H, W) raw depth (session units of ``depth_scale_m`` metres) cropped (``crop_depth``).
+    Returns (depth in metres, float32; the raw depth, uint16, with cropped readings 0): the tracking
+    pass and the fusion pass both crop through here, so they see the same values."""
+    depth_m = crop_depth(raw.astype(np.float32) * np.float32(depth_scale_m), cam, cfg)
+    return depth_m, np.where(depth_m > 0, raw, np.uint16(0))
+
+
 def fit_table_plane(pts_c: np.ndarray, cfg: ReconConfig, hint: np.ndarray | None = None, seed: int = 0):
     """RANSAC plane on a ``plane_voxel_m`` copy of (N, 3) camera points.
 
@@ -70,17 +79,26 @@ class TrackingCloud:
     """One frame's tracking clouds in its camera frame: ``fine`` at track_voxel_m, ``coarse`` at
     twice that. ``plane`` is the removed plane or None, ``table_pts`` (M, 3) the plane's inliers at
     plane_voxel_m (for the frame-to-model refinement; empty without a plane). Normals (facing the camera) are computed
-    only when the frame serves as an ICP target (``ensure_normals``): most frames never do."""
-    fine: o3d.geometry.PointCloud
+    only when the frame serves as an ICP target (``ensure_normals``): most frames never do.
+    ``fine`` is None once a frame that did not become a keyframe is tracked (``for_refinement``)."""
+    fine: o3d.geometry.PointCloud | None
     coarse: o3d.geometry.PointCloud
     plane: np.ndarray | None
     plane_fraction: float
     normal_radius_m: float
     voxel_m: float  # of the fine cloud; the coarse one has twice this
     table_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fpfh: object = None  # FPFH features of ``coarse`` once computed (odometry.fpfh_features)
 
     def __len__(self) -> int:
         return len(self.fine.points)
+
+    def for_refinement(self) -> "TrackingCloud":
+        """This frame without its fine cloud: the refinement, its target and the pose check read
+        only ``coarse``, ``plane`` and ``table_pts`` of a frame that is not a keyframe, and the fine
+        cloud is most of a frame's points (kept for every frame, 1000 frames at 640x480 held ~0.3 GB)."""
+        return TrackingCloud(None, self.coarse, self.plane, self.plane_fraction, self.normal_radius_m,
+                             self.voxel_m, self.table_pts)
 
     def ensure_normals(self) -> "TrackingCloud":
         if not self.fine.has_normals():

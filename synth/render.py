@@ -36,7 +36,8 @@ def _camera(v) -> PinholeCamera:
 class SynthConfig:
     """Settings of the synthetic camera (defaults: an Intel L515 at 1024x768 hand-held around the
     object, as in the paper's capture)."""
-    frames: int = 120  # frames in the scan (one full 360-degree orbit)
+    frames: int = 120  # frames in the scan (one full 360-degree orbit, or ``orbits`` of them)
+    orbits: float = 1.0  # 360-degree orbits over the scan's frames (long sessions: several loops of one path)
     fps: float = 4.0  # frames per second for the time stamps (the paper keeps 4 per second)
     depth_camera: PinholeCamera = L515_DEPTH  # full-resolution depth intrinsics
     depth_scale_m: float = L515_DEPTH_SCALE_M  # metres per raw depth unit (L515: 0.25 mm)
@@ -89,6 +90,8 @@ class SynthConfig:
             return f"resolution_scale = {self.resolution_scale} must be in [0.05, 2]"
         if self.frames < 1:
             return f"frames = {self.frames} must be at least 1"
+        if not self.orbits > 0:
+            return f"orbits = {self.orbits} must be positive"
         if not self.fps > 0:
             return f"fps = {self.fps} must be positive"
         for name in ("depth_camera", "color_camera"):
@@ -448,10 +451,11 @@ def _smooth_noise(rng, n: int, dims: int, sigma_frames: float = 4.0) -> np.ndarr
 
 def scan_trajectory(n_frames: int, rng, cfg: SynthConfig, target_w=(0.0, 0.0, 0.15),
                     object_radius_m: float = 0.2) -> np.ndarray:
-    """(n, 4, 4) T_wc: one 360-degree orbit around ``target_w`` (world), elevation and radius varying
-    sinusoidally, smooth hand-held jitter, always aimed at the target. The radius is at least
-    ``fit_radius_factor`` times ``object_radius_m`` so the object fits the view."""
-    s = np.arange(n_frames) / max(n_frames, 1)
+    """(n, 4, 4) T_wc: ``cfg.orbits`` (normally one) 360-degree orbits around ``target_w`` (world),
+    elevation and radius varying sinusoidally (their cycles counted per orbit), smooth hand-held
+    jitter, always aimed at the target. The radius is at least ``fit_radius_factor`` times
+    ``object_radius_m`` so the object fits the view."""
+    s = np.arange(n_frames) / max(n_frames, 1) * cfg.orbits  # in orbits; x 1.0 leaves one orbit's bits alone
     az = rng.uniform(0, 2 * np.pi) + (1 if rng.uniform() < 0.5 else -1) * 2 * np.pi * s
     e0, e1 = np.radians(cfg.elevation_range_deg)
     elev = (e0 + e1) / 2 + (e1 - e0) / 2 * np.sin(2 * np.pi * cfg.elevation_cycles * s + rng.uniform(0, 2 * np.pi))
