@@ -82,17 +82,29 @@ def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return M
 
 
-def _write_frames(tmp: Path, cal: Calibration, pairs, info: dict, T_wc=None, progress=None) -> None:
+def _write_frames(tmp: Path, cal: Calibration, pairs, info: dict, T_wc=None, progress=None,
+                  invalid_raw: int | None = None) -> None:
     """pairs: [(color_path, depth_path, stamp_s, extra)]. Checks every size against the cameras.
-    ``progress(iterable)`` wraps the frames (a bar: re-encoding the PNGs takes ~0.5 s a frame)."""
+    ``progress(iterable)`` wraps the frames (a bar: re-encoding the PNGs takes ~0.5 s a frame).
+    ``invalid_raw``: a raw depth value that marks "no reading" in the source, written as 0 (the
+    session's marker); how many pixels and frames had it goes to ``info``."""
     data = session_data_for(cal)
     data["capture"] = info
     writer = SessionWriter(tmp, data)
+    invalid_px = invalid_frames = 0
     for color_path, depth_path, stamp_s, extra in (progress(pairs) if progress else pairs):
         color, depth = read_color(color_path), read_depth(depth_path)
         _check_size(color_path, color, cal.color_camera)
         _check_size(depth_path, depth, cal.depth_camera)
+        if invalid_raw is not None:
+            bad = depth == invalid_raw
+            if bad.any():
+                depth = np.where(bad, np.uint16(0), depth)
+                invalid_px, invalid_frames = invalid_px + int(bad.sum()), invalid_frames + 1
         writer.add_frame(color, depth, stamp_s, extra)
+    if invalid_raw is not None:
+        writer.session.data["capture"].update(invalid_depth_pixels=invalid_px, invalid_depth_frames=invalid_frames)
+        writer.session.save()
     if T_wc is not None:
         writer.set_ground_truth({"T_wc": [np.asarray(T).tolist() for T in T_wc], "objects": []})
 
@@ -103,6 +115,8 @@ class TsdfFusionSettings:
     depth_scale_m: float = 0.001  # tsdf-fusion depth PNGs are millimetres
     nominal_fps: float = 30.0  # no timestamps in the layout: stamp_s = (frame number - first) / nominal_fps
     pose_orthonormal_tol: float = 1e-2  # largest |R R^T - I| entry re-orthonormalised; beyond it: refused
+    invalid_depth_raw: int | None = 65535  # raw depth meaning "no reading" (7-Scenes' Kinect frames), written
+                                           # as 0; read as 65.5 m it would be fused as a far surface
 
 
 _TSDF_FRAME = re.compile(r"^frame-(\d+)\.color\.(png|jpg|jpeg)$")
@@ -160,7 +174,7 @@ def import_tsdf_fusion(src, out, settings: TsdfFusionSettings = TsdfFusionSettin
     pairs = [(colors[n], name(n, "depth.png"), (n - numbers[0]) / settings.nominal_fps, {"source_frame": n})
              for n in numbers]
     with staged_output(out, overwrite) as tmp:
-        _write_frames(tmp, cal, pairs, info, poses, progress)
+        _write_frames(tmp, cal, pairs, info, poses, progress, settings.invalid_depth_raw)
     return Session.load(out)
 
 

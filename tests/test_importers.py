@@ -225,6 +225,26 @@ def test_tsdf_fusion_jpg_colour_and_slightly_skewed_poses(tote, tmp_path):
     assert not (tmp_path / "s2").exists()
 
 
+def test_tsdf_fusion_invalid_depth_marker(tote, tmp_path):
+    """7-Scenes' Kinect frames mark "no reading" as raw 65535 (65.5 m if read as depth): the importer
+    writes those pixels as 0, the session's marker, leaves every other pixel as it was, and says
+    how many there were."""
+    src = small_tote(tote, tmp_path, n=2)
+    path = src / "frame-000017.depth.png"
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    marked = depth.copy()
+    marked[100:110, 200:230] = 65535  # 300 pixels
+    cv2.imwrite(str(path), marked)
+    r = runner.invoke(cli.app, ["capture", "import", "tsdf-fusion", str(src), str(tmp_path / "s")])
+    assert r.exit_code == 0, r.output
+    assert "300 depth pixels in 1 frames held 65535" in r.output
+    s = Session.load(tmp_path / "s")
+    expected = depth.copy()
+    expected[100:110, 200:230] = 0
+    assert np.array_equal(s.read_depth_raw(1), expected)
+    assert s.data["capture"]["invalid_depth_pixels"] == 300 and s.data["capture"]["invalid_depth_frames"] == 1
+
+
 def test_import_hands_every_frame_to_progress(tote, tmp_path):
     """`capture import` shows a bar over the frames (the 50-frame tote recording is ~23 s of PNG
     re-encoding): the importer passes every frame through ``progress``, in order."""
