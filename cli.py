@@ -131,10 +131,17 @@ def _wait_for_lock(wait: bool) -> None:
     lock.WAIT_DEFAULT = wait
 
 
-def _load_config(stage_config_cls, path: Optional[Path]):
+def _load_config(stage_config_cls, path: Optional[Path], session: Optional[Path] = None):
+    """The stage's settings from ``path``; a gt stage's scene profile defaults to the one recon ran
+    with on ``session`` (recon/trajectory.json)."""
     from core.config import load_config
 
-    return load_config(stage_config_cls, path)
+    scene = None
+    if session is not None and getattr(stage_config_cls, "PROFILES", None):
+        from core.formats import Session, recon_scene
+
+        scene = recon_scene(Session.load(session))
+    return load_config(stage_config_cls, path, profile_default=scene)
 
 
 # ==== capture ==============================================================================
@@ -241,6 +248,9 @@ def import_tsdf_fusion(src: Path = typer.Argument(..., help="folder of frame-XXX
     if info["poses_reorthonormalised"]:
         typer.echo(f"note: {info['poses_reorthonormalised']} of {len(s)} pose rotations were orthonormal only to "
                    f"{info['pose_max_orthonormal_error']:.1e}; projected onto the nearest rotation")
+    if info.get("invalid_depth_pixels"):
+        typer.echo(f"note: {info['invalid_depth_pixels']} depth pixels in {info['invalid_depth_frames']} frames held "
+                   f"{info['settings']['invalid_depth_raw']} (no reading); written as 0")
 
 
 @import_app.command("tum")
@@ -299,10 +309,13 @@ def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
 @user_errors
 def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `capture`)"),
               config: Optional[Path] = typer.Option(None, "--config", help="JSON file overriding ReconConfig settings"),
+              scene: Optional[str] = typer.Option(None, "--scene", help="settings profile: tabletop (default: an "
+                                                  "object on a table, 0.15-1.2 m) or in-situ (no table, 0.5-3 m); "
+                                                  "--config values override it"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Track the camera and fuse a mesh: writes SESSION/recon/trajectory.json and recon/mesh.ply.
 
-    Example: python cli.py recon scans/tote
+    Example: python cli.py recon scans/tote;  python cli.py recon scans/kitchen --scene in-situ
     """
     _wait_for_lock(wait)
     from tqdm import tqdm
@@ -310,7 +323,9 @@ def recon_cmd(session: Path = typer.Argument(..., help="session folder (from `ca
     from recon import run
     from recon.config import ReconConfig
 
-    cfg = _load_config(ReconConfig, config)
+    from core.config import load_config
+
+    cfg = load_config(ReconConfig, config, scene=scene)
     bars = {}
 
     def progress(stage, done, total):
@@ -405,7 +420,8 @@ def _gt_bar(desc: str):
 def gt_object(session: Path = typer.Argument(..., help="session folder with recon/"),
               reference: Path = typer.Option(..., "--reference", help="reference mesh of the object (its own frame, z up)"),
               picks: Optional[Path] = typer.Option(None, "--picks", help="picks JSON (>= 3 pairs, docs/gt.md)"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of ObjectConfig (its scene "
+                                                    "profile defaults to recon's)"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Register the reference mesh in the reconstruction -> gt/object.json (T_wo).
 
@@ -415,7 +431,7 @@ def gt_object(session: Path = typer.Argument(..., help="session folder with reco
     from gt_tools import run_object
     from gt_tools.config import ObjectConfig
 
-    out = run_object(session, reference, picks, _load_config(ObjectConfig, config), progress=_gt_bar("depth"))
+    out = run_object(session, reference, picks, _load_config(ObjectConfig, config, session), progress=_gt_bar("depth"))
     typer.echo(f"gt/object.json: {out['method']}, fitness {out['fitness']:.3f}, inlier RMSE "
                f"{out['inlier_rmse_m'] * 1000:.2f} mm, {out['time_s']:.1f} s")
     if out["suspect"]:
@@ -480,7 +496,8 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
 @gt_app.command("labels")
 @user_errors
 def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/object.json and gt/parts/"),
-              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig"),
+              config: Optional[Path] = typer.Option(None, "--config", help="JSON overrides of LabelConfig (its scene "
+                                                    "profile defaults to recon's)"),
               wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """Per-frame labels of every part -> gt/labels/, gt/masks/, gt/bop/ (with the depth-residual check).
 
@@ -490,7 +507,7 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
     from gt_tools import run_labels
     from gt_tools.config import LabelConfig
 
-    out = run_labels(session, _load_config(LabelConfig, config), progress=_gt_bar("labels"))
+    out = run_labels(session, _load_config(LabelConfig, config, session), progress=_gt_bar("labels"))
     for name, s in out["parts"].items():
         res, rot95, t95 = s["median_depth_residual_mm"], s.get("median_rot_bound95_deg"), s.get("median_trans_bound95_mm")
         bound = "unknown (recon or gt object predate it)" if rot95 is None else f"{rot95:.2f} deg / {t95:.1f} mm"
@@ -822,11 +839,16 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
     typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
 
 
-def _stage_config(name: str, path: Optional[Path]):
-    """Resolved settings of one stage from an optional JSON file."""
+def _stage_config(name: str, path: Optional[Path], scene: Optional[str] = None, default_scene: Optional[str] = None):
+    """Resolved settings of one stage from an optional JSON file; for a stage with scene profiles
+    ``scene`` overrides the file's, ``default_scene`` applies when neither names one."""
+    from core.config import load_config
     from pipeline.run import stage_config_class
 
-    return _load_config(stage_config_class(name), path)
+    cls = stage_config_class(name)
+    if getattr(cls, "PROFILES", None):
+        return load_config(cls, path, profile_default=default_scene, scene=scene)
+    return load_config(cls, path)
 
 
 def _print_stage_table(stages: list) -> None:
@@ -849,6 +871,8 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
             part_config: Optional[Path] = typer.Option(None, help="JSON of gt PartConfig settings"),
             labels_config: Optional[Path] = typer.Option(None, help="JSON of gt LabelConfig settings"),
             eval_config: Optional[Path] = typer.Option(None, help="JSON of EvalConfig settings"),
+            scene: Optional[str] = typer.Option(None, "--scene", help="settings profile of recon, gt object and gt "
+                                                "labels: tabletop (default) or in-situ (no table, 0.5-3 m)"),
             wait: bool = typer.Option(False, "--wait", help=WAIT_HELP)):
     """recon, gt object, gt part(s), gt labels and eval in one go, skipping stages whose outputs are current.
 
@@ -860,7 +884,9 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
     specs = [pipeline.parse_part(p, session) for p in part]
     files = {"recon": recon_config, "object": object_config, "part": part_config, "labels": labels_config,
              "eval": eval_config}
-    configs = {name: _stage_config(name, path) for name, path in files.items()}
+    configs = {"recon": _stage_config("recon", recon_config, scene)}
+    configs.update({name: _stage_config(name, path, scene, configs["recon"].scene)  # the gt stages follow recon's
+                    for name, path in files.items() if name != "recon"})
     stages = pipeline.run(session, reference, specs, picks=picks, checkpoint=checkpoint, configs=configs, force=force,
                           progress=_tqdm_progress, on_start=lambda name: typer.echo(f"-> {name}"))
     _print_stage_table(stages)

@@ -122,15 +122,18 @@ def _check_tuple(v, default, markers) -> tuple:
     return v
 
 
-def load_config(cls, path: Path | None = None, **overrides):
+def load_config(cls, path: Path | None = None, profile_default: str | None = None, **overrides):
     """Defaults of ``cls`` updated by the JSON object at ``path`` and then by ``overrides``.
-    Every value is checked (see the module docstring); the first problem is a ToolkitError."""
+    Every value is checked (see the module docstring); the first problem is a ToolkitError.
+    ``profile_default``: the profile (``with_profile``) to use when neither names one."""
     values = {}
     if path is not None:
         values = read_json(path, "config file")
         if not isinstance(values, dict):
             raise ToolkitError(f"{path}: a config file must hold a JSON object of setting -> value")
     values.update({k: v for k, v in overrides.items() if v is not None})
+    if profile_default is not None and getattr(cls, "PROFILES", None):
+        values.setdefault(cls.PROFILE_FIELD, profile_default)
     return checked_config(cls, values, str(path) if path is not None else f"{cls.__name__} settings")
 
 
@@ -140,9 +143,25 @@ def _where(source: str, key: str) -> str:
     return f"{source[:-1]}.{key}]" if source.endswith("]") else f"{source} [{key}]"
 
 
+def with_profile(cls, values: dict, source: str) -> dict:
+    """``values`` over the defaults of the profile they name, for a class with profiles: its
+    ``PROFILE_FIELD`` names the field that picks one of its ``PROFILES`` (name -> field values),
+    e.g. ReconConfig's ``scene``. A class without profiles gets ``values`` back unchanged."""
+    profiles = getattr(cls, "PROFILES", None)
+    if not profiles:
+        return values
+    key = cls.PROFILE_FIELD
+    name = values.get(key, getattr(cls, key))
+    if not isinstance(name, str) or name not in profiles:
+        raise ToolkitError(f"{_where(source, key)}: expected one of {sorted(profiles)}, got {_describe(name)}")
+    return {**profiles[name], **values, key: name}
+
+
 def checked_config(cls, values: dict, source: str):
-    """``cls(**values)`` after checking every value against its field (see the module docstring)."""
+    """``cls(**values)`` after checking every value against its field (see the module docstring);
+    for a class with profiles the profile the values name supplies the defaults (``with_profile``)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    values = with_profile(cls, values, source)
     unknown = sorted(str(k) for k in values if k not in fields)
     if unknown:
         raise ToolkitError(f"{_where(source, unknown[0])}: unknown setting(s) {unknown}; valid: {sorted(fields)}")

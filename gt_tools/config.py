@@ -7,13 +7,30 @@ FPFH + RANSAC, yaw search, multi-stage point-to-plane ICP) and PLATFORM_NOTES.md
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from core.config import PerStage
+
+SCENES = ("tabletop", "in-situ")  # the scene profiles, as recon's (recon/config.py SCENE_PROFILES)
+
+# What the in-situ profile changes (a cabinet in place, 0.5-3 m, no table): the support is the floor,
+# walls are removed, sizes and tolerances scale with the range. Chosen on the development session
+# (docs/gt.md, Scene profiles).
+OBJECT_IN_SITU = {
+    "max_depth_m": 3.0, "accum_voxel_m": 0.008, "plane_voxel_m": 0.02, "plane_dist_m": 0.015,
+    "max_height_m": 2.5, "cluster_eps_m": 0.05, "wall_min_extent_m": 1.2, "picks_crop_m": 0.02,
+    "fpfh_voxel_m": 0.04, "icp_voxels_m": (0.02, 0.01, 0.005), "icp_max_dist_m": (0.06, 0.024, 0.012),
+    "inlier_dist_m": 0.01, "max_rmse_m": 0.006, "max_table_gap_m": 0.012,
+}
+LABELS_IN_SITU = {"agree_tol_m": 0.04, "residual_flag_mm": 8.0, "box_margin_m": 0.006}
 
 
 @dataclass(frozen=True)
 class ObjectConfig:
     """`gt object`: localise the object in the fused depth and register the reference mesh."""
+    PROFILES: ClassVar[dict] = {"tabletop": {}, "in-situ": OBJECT_IN_SITU}
+    PROFILE_FIELD: ClassVar[str] = "scene"
+    scene: str = "tabletop"          # settings profile (tabletop, in-situ); `gt object` takes recon's by default
     # accumulation of depth frames in the world
     frame_stride: int = 2            # use every n-th tracked frame (neighbours see the same surface)
     pixel_stride: int = 4            # back-project every n-th row/column
@@ -32,6 +49,9 @@ class ObjectConfig:
     max_height_m: float = 0.35
     cluster_eps_m: float = 0.025
     cluster_min_points: int = 10
+    wall_min_extent_m: float | None = None  # in-situ: upright planes this wide are walls, removed (None: none)
+    picks_crop_m: float | None = None  # with picks: the object is the points within this of the reference
+                                       # posed by the picks, no support plane needed (None: the table band)
     # automatic registration
     reference_points: int = 40000     # points sampled on the reference mesh
     fpfh_voxel_m: float = 0.02
@@ -79,6 +99,9 @@ class PartConfig:
 @dataclass(frozen=True)
 class LabelConfig:
     """`gt labels`: per-frame pose, visible pixels and the depth-residual check."""
+    PROFILES: ClassVar[dict] = {"tabletop": {}, "in-situ": LABELS_IN_SITU}
+    PROFILE_FIELD: ClassVar[str] = "scene"
+    scene: str = "tabletop"          # settings profile (tabletop, in-situ); `gt labels` takes recon's by default
     agree_tol_m: float = 0.02        # measured depth within this of the rendered part: visible
     residual_flag_mm: float = 4.0    # median |measured - rendered| above this: flagged frame
     min_visible_px: int = 50         # fewer visible pixels: residual not trusted, not flagged

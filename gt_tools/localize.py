@@ -17,8 +17,9 @@ from .config import ObjectConfig
 
 @dataclass
 class Localisation:
-    plane_w: np.ndarray        # (4,) [nx, ny, nz, d], unit normal pointing up (towards the cameras)
-    object_pts_w: np.ndarray   # (N, 3) points of the largest cluster above the table
+    plane_w: np.ndarray | None  # (4,) [nx, ny, nz, d], unit normal pointing up (towards the cameras);
+    #                             None: the object was found from the picks (ObjectConfig.picks_crop_m)
+    object_pts_w: np.ndarray   # (N, 3) points of the largest cluster above the table (or near the picks' pose)
     scene_pts_w: np.ndarray    # (M, 3) the whole accumulated cloud
 
     @property
@@ -126,10 +127,11 @@ def largest_cluster(pts: np.ndarray, eps_m: float, min_points: int) -> np.ndarra
 
 def localise(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,
              cfg: ObjectConfig) -> Localisation:
-    """Table plane, then the largest connected cluster 0.01-0.35 m above it (the paper's band)."""
+    """Table plane (in-situ: the floor), then the largest connected cluster 0.01-0.35 m above it
+    (the paper's band; in-situ 2.5 m, with the walls removed: ``remove_walls``)."""
     plane = fit_table_plane(pts_w, cam_up_w, cam_centres_w, cfg)
     h = pts_w @ plane[:3] + plane[3]
-    band = pts_w[(h >= cfg.min_height_m) & (h <= cfg.max_height_m)]
+    band = remove_walls(pts_w[(h >= cfg.min_height_m) & (h <= cfg.max_height_m)], plane[:3], cfg)
     if len(band) < cfg.cluster_min_points:
         raise ToolkitError(f"nothing stands {cfg.min_height_m}-{cfg.max_height_m} m above the table plane; "
                            "is the object in view?")
@@ -142,3 +144,43 @@ def localise(pts_w: np.ndarray, cam_up_w: np.ndarray, cam_centres_w: np.ndarray,
 
     d, _ = cKDTree(obj).query(band, distance_upper_bound=cfg.cluster_eps_m)
     return Localisation(plane, band[np.isfinite(d)], pts_w)
+
+
+def remove_walls(pts_w: np.ndarray, up_w: np.ndarray, cfg: ObjectConfig) -> np.ndarray:
+    """(N, 3) points without the walls: the largest planes, in turn, that stand upright (normal
+    within ``plane_max_tilt_deg`` of horizontal) and extend at least ``wall_min_extent_m`` along
+    the floor (a room's wall, not the object's front: a kitchen cabinet unit is under 1.2 m wide).
+    Stops at the first largest plane that is not such a wall. In-situ scans only: on a table the
+    object stands free of walls (``wall_min_extent_m`` None: nothing removed)."""
+    import open3d as o3d
+
+    if cfg.wall_min_extent_m is None:
+        return pts_w
+    up_w = np.asarray(up_w, np.float64) / np.linalg.norm(up_w)
+    sin_tilt = np.sin(np.radians(cfg.plane_max_tilt_deg))
+    o3d.utility.random.seed(cfg.seed)
+    for _ in range(4):  # a corner shows two walls; more is clutter
+        small = voxel_down(pts_w, cfg.plane_voxel_m)
+        if len(small) < 100:
+            break
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(small))
+        plane, inliers = pc.segment_plane(cfg.plane_dist_m, 3, cfg.plane_iterations)
+        n = np.asarray(plane[:3], np.float64) / np.linalg.norm(plane[:3])
+        along = np.cross(n, up_w)  # the wall's horizontal direction
+        if abs(n @ up_w) > sin_tilt or np.linalg.norm(along) < 1e-6:
+            break
+        lo, hi = np.percentile(small[inliers] @ (along / np.linalg.norm(along)), [2, 98])
+        if hi - lo < cfg.wall_min_extent_m:
+            break
+        d = np.abs(pts_w @ n + plane[3] / np.linalg.norm(plane[:3]))
+        pts_w = pts_w[d > cfg.plane_dist_m]
+    return pts_w
+
+
+def near_reference(pts_w: np.ndarray, ref_pts_w: np.ndarray, margin_m: float) -> np.ndarray:
+    """The (N, 3) points within ``margin_m`` of the (M, 3) posed reference's points: the object's
+    points found from a pose (the picks') instead of a support plane."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(ref_pts_w).query(pts_w, distance_upper_bound=margin_m)
+    return pts_w[np.isfinite(d)]

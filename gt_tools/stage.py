@@ -43,16 +43,23 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
     depths = (s.read_depth_m(pos[i]) for i in (progress(tracked) if progress else tracked))
     chunks = localize.frame_clouds(depths, [traj[i] for i in tracked], cam, cfg)
     T_all = np.stack([traj[i] for i in tracked])
-    loc = localize.localise(localize.voxel_down(np.concatenate(chunks), cfg.accum_voxel_m),
-                            -T_all[:, :3, 1].mean(0), T_all[:, :3, 3], cfg)
+    union = localize.voxel_down(np.concatenate(chunks), cfg.accum_voxel_m)
+    ref = register.sample_mesh(mesh, cfg.reference_points, cfg.seed)
+    if pairs is not None:
+        ref_o, scene_w = P.resolve_world(pairs, picks_path, cam, traj, lambda k: s.read_depth_m(pos[k]))
+    if pairs is not None and cfg.picks_crop_m is not None:  # in-situ: the picks find the object, no support plane
+        register.check_pick_geometry(ref_o, cfg.pick_min_spread_m, "picks (reference side)")
+        register.check_pick_geometry(scene_w, cfg.pick_min_spread_m, "picks (scene side)")
+        near = localize.near_reference(union, transform_points(register.kabsch(ref_o, scene_w), ref.pts), cfg.picks_crop_m)
+        loc = localize.Localisation(None, near, union)
+    else:
+        loc = localize.localise(union, -T_all[:, :3, 1].mean(0), T_all[:, :3, 3], cfg)
     obs_w = loc.object_pts_w  # the automatic search's ranking and checks are calibrated on the voxel union
     if pairs is not None and cfg.picks_frame_weighted:
         obs_w = localize.frame_weighted_points(np.concatenate(chunks), loc.object_pts_w, cfg.accum_voxel_m)
     del chunks
-    ref = register.sample_mesh(mesh, cfg.reference_points, cfg.seed)
     dist = register.SurfaceDistance(mesh)
     if pairs is not None:
-        ref_o, scene_w = P.resolve_world(pairs, picks_path, cam, traj, lambda k: s.read_depth_m(pos[k]))
         res = register.register_from_picks(ref_o, scene_w, obs_w, ref, dist, cfg, cfg.picks_frame_weighted)
     else:
         res = register.register_automatic(obs_w, loc.plane_w, ref, dist, cfg, T_all[:, :3, 3])

@@ -52,11 +52,15 @@ def _configs(values, where: str) -> dict:
     if not isinstance(values, dict) or set(values) - set(STAGE_CONFIGS):
         raise ToolkitError(f"{where}: config must map stages ({', '.join(STAGE_CONFIGS)}) to settings, got {values!r}")
     out = {}
+    scene = (values.get("recon") or {}).get("scene") if isinstance(values.get("recon"), dict) else None
     for stage, v in values.items():
         if not isinstance(v, dict):
             raise ToolkitError(f"{where} [config.{stage}]: must be an object of setting -> value")
-        out[stage] = checked_config(stage_config_class(stage), v, f"{where} [config.{stage}]")
-    return out
+        cls = stage_config_class(stage)
+        if scene is not None and getattr(cls, "PROFILES", None):
+            v = {"scene": scene, **v}  # the gt stages follow recon's scene profile unless they name one
+        out[stage] = checked_config(cls, v, f"{where} [config.{stage}]")
+    return out  # stages left out follow recon's scene profile too (pipeline.run.stages)
 
 
 def _part_in_session(spec: str, session: Path) -> str:

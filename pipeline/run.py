@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.config import config_dict
+from core.config import checked_config, config_dict
 from core.errors import ToolkitError
 from core.gapart import get_class
 from core.lock import session_lock
@@ -123,6 +123,9 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
     root = Path(session_dir)
     s = Session.load(root)
     cfg = {**{st: stage_config_class(st)() for st in STAGE_CONFIGS}, **(configs or {})}
+    for st in set(STAGE_CONFIGS) - set(configs or {}):  # a stage without settings follows recon's scene profile
+        if getattr(stage_config_class(st), "PROFILES", None):
+            cfg[st] = checked_config(stage_config_class(st), {"scene": cfg["recon"].scene}, f"{st} settings")
     capture = [s.json_path] + [root / f[k] for f in s.frames for k in ("color", "depth")]
     capture_digest = json_digest({k: s.data.get(k) for k in ("depth_camera", "color_camera", "T_kc", "frames")})
     recon_out = [root / "recon" / "trajectory.json", root / "recon" / "mesh.ply"]

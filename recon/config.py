@@ -2,12 +2,38 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from core.config import Fraction, Interval, PerStage, PositiveFloat, PositiveInt
+
+# The defaults each scene profile changes (ReconConfig.scene); every other field keeps its default,
+# and a config file's own values override these. How each was chosen: docs/recon.md, Scene profiles.
+SCENE_PROFILES: dict[str, dict] = {
+    "tabletop": {},  # the paper's capture: an object on a table, 0.15-1.2 m
+    "in-situ": {  # a cabinet, a fridge or an oven in place: no table, walls and floor, 0.5-3 m
+        "depth_max_m": 3.0, "crop_x_m": (-2.5, 2.5), "crop_y_m": (-2.5, 2.5),
+        "plane_removal": False,  # the floor and the walls are what holds the camera; there is no table
+        "refine_table": False,
+        "track_voxel_m": 0.012, "normal_radius_m": 0.045,
+        "icp_max_dist_m": (0.09, 0.045), "tukey_k_m": 0.06, "tukey_k_fine_m": 0.015,
+        "max_inlier_rmse_m": 0.06, "max_step_m": 0.3,
+        "keyframe_step_m": 0.3, "loop_max_dist_m": 0.8,
+        "refine_max_dist_m": 0.03, "refine_model_voxel_m": 0.018, "refine_table_voxel_m": 0.06,
+        "pose_check_residual_floor_m": 0.003, "pose_check_prior_floor_m": 0.0015,
+        "voxel_size_m": 0.012,
+    },
+}
 
 
 @dataclass(frozen=True)
 class ReconConfig:
+    PROFILES: ClassVar[dict] = SCENE_PROFILES
+    PROFILE_FIELD: ClassVar[str] = "scene"
+
+    scene: str = "tabletop"
+    """Scene profile whose defaults apply: tabletop (the paper's values) or in-situ (no table, 0.5-3
+    m; SCENE_PROFILES). A config file's own values override the profile's."""
+
     # ---- preprocessing (paper) -----------------------------------------------------------
     depth_min_m: float = 0.15
     """Depth readings nearer than this are dropped (paper: 0.15 m)."""
@@ -207,6 +233,16 @@ class ReconConfig:
     weight_threshold: float = 3.0
     """Mesh extraction ignores voxels observed with less than this weight."""
 
+    @classmethod
+    def for_scene(cls, scene: str = "tabletop", **overrides) -> "ReconConfig":
+        """The profile of ``scene`` with ``overrides`` over it, every value checked
+        (``ReconConfig(scene=...)`` alone would label the tabletop defaults with that scene)."""
+        from core.config import checked_config
+
+        return checked_config(cls, {"scene": scene, **overrides}, "ReconConfig settings")
+
     def __post_init__(self):
+        if self.scene not in SCENE_PROFILES:
+            raise ValueError(f"scene {self.scene!r} is not one of {sorted(SCENE_PROFILES)}")
         if self.depth_min_m >= self.depth_max_m:
             raise ValueError(f"depth_min_m ({self.depth_min_m}) must be below depth_max_m ({self.depth_max_m})")

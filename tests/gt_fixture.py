@@ -65,9 +65,28 @@ def render_depth(verts_w, faces, T_wc):
     return d
 
 
+def in_situ_world(T_wo: np.ndarray) -> trimesh.Trimesh:
+    """A floor (4 x 4 m, top at z = 0) and a wall (4 m wide, 2.5 m high) touching the cabinet's
+    back (object +y), in the world."""
+    floor = _box([4.0, 4.0, 0.02], make_T(t=[0, 0, -0.01]))
+    wall = _box([4.0, 0.02, 2.5], T_wo @ make_T(t=[0, 0.14 + 0.01, 1.25]))
+    return trimesh.util.concatenate([floor, wall])
+
+
+def in_situ_eye(centre: np.ndarray, T_wo: np.ndarray, i: int, frames: int) -> np.ndarray:
+    """Camera centre of frame i of an arc in front of the cabinet (object -y), +-60 deg, 1.3-1.8 m
+    away, 0.5-0.9 m above the cabinet's centre."""
+    a = np.radians(-60 + 120 * i / max(frames - 1, 1))
+    r, h = 1.3 + 0.5 * (i % 3) / 2, 0.5 + 0.4 * (i % 2)
+    d_o = np.array([np.sin(a), -np.cos(a), 0.0])  # from the object's front
+    return centre + T_wo[:3, :3] @ (r * d_o) + [0, 0, h]
+
+
 def make_session(root: Path, frames: int = 12, seed: int = 0, yaw_deg: float = 35.0, noise_m: float = 0.001,
-                 write_recon: bool = True) -> dict:
-    """Write a session at ``root``; returns the truth {T_wo, T_wc (world), parts, mesh}."""
+                 write_recon: bool = True, in_situ: bool = False) -> dict:
+    """Write a session at ``root``; returns the truth {T_wo, T_wc (world), parts, mesh}. ``in_situ``:
+    the cabinet stands on a floor against a wall (no table), seen from an arc 1.3-1.8 m in front,
+    and the perfect recon says it ran with the in-situ scene profile."""
     rng = np.random.default_rng(seed)
     root = Path(root)
     mesh, labels, parts = cabinet()
@@ -82,6 +101,8 @@ def make_session(root: Path, frames: int = 12, seed: int = 0, yaw_deg: float = 3
     T_wo = make_T(rot_axis_angle([0, 0, 1], np.radians(yaw_deg)), [0.05, -0.03, 0.0])
     table = trimesh.creation.box(extents=[1.6, 1.6, 0.02])
     table.apply_transform(make_T(t=[0, 0, -0.01]))
+    if in_situ:
+        table = in_situ_world(T_wo)
     verts = np.concatenate([transform_points(T_wo, mesh.vertices), table.vertices])
     faces = np.concatenate([mesh.faces, table.faces + len(mesh.vertices)])
     centre = T_wo[:3, 3] + [0, 0, 0.15]
@@ -90,6 +111,8 @@ def make_session(root: Path, frames: int = 12, seed: int = 0, yaw_deg: float = 3
     for i in range(frames):
         a = 2 * np.pi * i / frames
         eye = centre + [0.75 * np.cos(a), 0.75 * np.sin(a), 0.25 + 0.15 * (i % 2)]
+        if in_situ:
+            eye = in_situ_eye(centre, T_wo, i, frames)
         T_wc = look_at_T_wc(eye, centre)
         d = render_depth(verts, faces, T_wc)
         d = np.where(d > 0, d + rng.normal(0, noise_m, d.shape), 0)
@@ -102,17 +125,19 @@ def make_session(root: Path, frames: int = 12, seed: int = 0, yaw_deg: float = 3
                        "parts": [{"name": n, "class": c, "T_op": T.tolist(), "size_m": list(s)} for n, c, T, s, _ in parts]}]}
     w.set_ground_truth(gt)
     if write_recon:
-        write_perfect_recon(root, T_wcs)
+        write_perfect_recon(root, T_wcs, "in-situ" if in_situ else None)
     return {"T_wo": T_wo, "T_wc": np.array(T_wcs), "parts": parts, "mesh": mesh, "labels": labels}
 
 
-def write_perfect_recon(root: Path, T_wcs) -> None:
-    """recon/trajectory.json from the true poses, relative to frame 0 (the recon world)."""
+def write_perfect_recon(root: Path, T_wcs, scene: str | None = None) -> None:
+    """recon/trajectory.json from the true poses, relative to frame 0 (the recon world); ``scene``:
+    the scene profile it says recon ran with (None: none, as files from before profiles)."""
     T0_inv = inv_T(T_wcs[0])
+    config = {"source": "test fixture: true poses", **({"scene": scene} if scene else {})}
     write_json_atomic(Path(root) / "recon" / "trajectory.json",
                       {"frames": [{"index": i, "T_wc": (T0_inv @ T).tolist(), "used_for_fusion": True,
                                    "fitness": 1.0, "inlier_rmse_m": 0.0} for i, T in enumerate(T_wcs)],
-                       "config": {"source": "test fixture: true poses"}})
+                       "config": config})
 
 
 def recon_T_wo(truth) -> np.ndarray:

@@ -16,7 +16,8 @@ Every reader validates what it returns and raises a ToolkitError (or SessionErro
 and the field; no other module parses these files.
 """
 from .gt import (check_name, frame_positions, load_labels, load_mesh, load_object, load_parts, load_pose_covariances,
-                 load_trajectory, mask_path, part_size_m, read_mask, rel_or_abs, resolve, tracking_flags, unfused_indices)
+                 load_trajectory, mask_path, part_size_m, read_mask, recon_scene, rel_or_abs, resolve, tracking_flags,
+                 unfused_indices)
 from .review import apply_review, load_review, review_path, write_review
 from .predictions import check_against_labels, predictions_doc, read_predictions, write_predictions
 from .session import (FORMAT, VERSION, Session, SessionWriter, finish, new_session_data, open_writer,
@@ -25,6 +26,6 @@ from .session import (FORMAT, VERSION, Session, SessionWriter, finish, new_sessi
 __all__ = ["FORMAT", "VERSION", "Session", "SessionWriter", "apply_review", "check_against_labels", "check_name", "finish",
            "frame_positions", "load_labels", "load_mesh", "load_object", "load_parts", "load_pose_covariances", "load_review", "load_trajectory",
            "mask_path",
-           "new_session_data", "open_writer", "part_size_m", "predictions_doc", "read_mask", "read_predictions",
+           "new_session_data", "open_writer", "part_size_m", "predictions_doc", "read_mask", "read_predictions", "recon_scene",
            "rel_or_abs", "resolve", "review_path", "staged_output", "tracking_flags", "unfused_indices",
            "write_predictions", "write_review"]

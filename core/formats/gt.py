@@ -55,6 +55,17 @@ def load_trajectory(session) -> dict[int, np.ndarray | None]:
     return out
 
 
+def recon_scene(session) -> str:
+    """The scene profile recon ran with (recon/trajectory.json ``config.scene``): "tabletop" for
+    files from before profiles and when there is no reconstruction yet (the gt stages then say so)."""
+    path = session.recon_dir / "trajectory.json"
+    if not path.is_file():
+        return "tabletop"
+    d = read_json(path, "trajectory")
+    scene = (d.get("config") or {}).get("scene") if isinstance(d, dict) else None
+    return scene if isinstance(scene, str) else "tabletop"
+
+
 def unfused_indices(session) -> set[int]:
     """Frames recon tracked but chose not to fuse (doubtful poses): not used to localise the object."""
     d = read_json(session.recon_dir / "trajectory.json", "trajectory")
