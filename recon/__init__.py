@@ -27,13 +27,21 @@ def _progress(progress, stage: str, done: int, total: int) -> None:
 
 
 class CroppedDepth:
-    """Each frame's cropped depth in the session's raw uint16 units (cropped readings 0), read from
-    the session and cropped when asked (``preprocess.crop_raw_depth``, as the tracking pass did).
-    The fusion pass reads each frame once more instead of every frame's depth being kept from the
-    tracking pass: 0.6 MB a frame at 640x480, 1.5 MB at 1024x768, over 1.5 GB for a 1000-frame session."""
+    """Each frame's cropped depth in the session's raw uint16 units (cropped readings 0): kept from
+    the tracking pass (``keep``) up to ``cfg.depth_cache_mb``, and for the frames beyond that read
+    from the session and cropped again when asked (``preprocess.crop_raw_depth``, as tracking did).
+    Keeping every frame took 0.6 MB a frame at 640x480, 1.5 MB at 1024x768: over 1.5 GB for a
+    1000-frame session; reading every frame again cost ~10 ms a frame at 1024x768."""
 
     def __init__(self, s: Session, cfg: ReconConfig):
         self.s, self.cfg = s, cfg
+        self.kept: dict[int, np.ndarray] = {}
+        self.budget = int(cfg.depth_cache_mb * 2**20)
+
+    def keep(self, i: int, raw: np.ndarray) -> None:
+        """Keep frame i's cropped raw depth while the budget lasts."""
+        if raw.nbytes <= self.budget:
+            self.kept[i], self.budget = raw, self.budget - raw.nbytes
 
     def __len__(self) -> int:
         return len(self.s)
@@ -41,28 +49,32 @@ class CroppedDepth:
     def __getitem__(self, i: int) -> np.ndarray:
         from .preprocess import crop_raw_depth
 
+        if i in self.kept:
+            return self.kept[i]
         return crop_raw_depth(self.s.read_depth_raw(i), self.s.depth_scale_m, self.s.depth_camera, self.cfg)[1]
 
 
 def track_session(s: Session, cfg: ReconConfig, progress=None):
     """Pass 1: read and crop every depth frame, track it. Returns (FrameTrack list, Tracker, timings_s,
-    the cropped depth per frame as a ``CroppedDepth``, which reads it from the session again when
-    the fusion pass asks)."""
+    the cropped depth per frame as a ``CroppedDepth``: kept up to cfg.depth_cache_mb, the rest read
+    from the session again when the fusion pass asks)."""
     from .odometry import Tracker
     from .preprocess import crop_raw_depth, tracking_cloud
 
     cam = s.depth_camera
     tracker = Tracker(cfg)
     tracks, t_pre, t_icp = [], 0.0, 0.0
+    depths = CroppedDepth(s, cfg)
     for i in range(len(s)):
         t0 = time.perf_counter()
-        depth_m, _ = crop_raw_depth(s.read_depth_raw(i), s.depth_scale_m, cam, cfg)
+        depth_m, raw = crop_raw_depth(s.read_depth_raw(i), s.depth_scale_m, cam, cfg)
+        depths.keep(i, raw)
         cloud = tracking_cloud(depth_m, cam, cfg, tracker.plane_hint(i))
         t1 = time.perf_counter()
         tracks.append(tracker.track(i, cloud))
         t_pre, t_icp = t_pre + t1 - t0, t_icp + time.perf_counter() - t1
         _progress(progress, "tracking", i + 1, len(s))
-    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}, CroppedDepth(s, cfg)
+    return tracks, tracker, {"preprocess": t_pre, "icp": t_icp}, depths
 
 
 def poses_after_loop_closure(tracks, tracker, cfg: ReconConfig):

@@ -226,6 +226,10 @@ class ReconConfig:
     is at least this."""
 
     # ---- fusion (paper: scalable TSDF; here Open3D's VoxelBlockGrid) ---------------------
+    depth_cache_mb: float = 400.0
+    """Cropped depth kept in memory from tracking for fusion, up to this many MB; later frames are
+    read from the session again (1.5 MB a frame at 1024x768: 266 frames; 0.6 MB at 640x480: 680).
+    Bounds the memory of long sessions; re-reading costs ~10 ms a frame at 1024x768."""
     voxel_size_m: PositiveFloat = 0.004
     """TSDF voxel size."""
     trunc_voxels: PositiveFloat = 4.0

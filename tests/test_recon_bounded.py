@@ -193,11 +193,14 @@ def _meshes_equal(a, b):
 
 
 def test_fusion_rereads_the_depth_tracking_cropped(session):
-    """The fusion pass reads each frame's depth from the session again (``recon.CroppedDepth``): the
-    same cropped raw depth tracking used, and the same mesh, vertex for vertex, as fusing depth
-    kept in memory (as before). Non-keyframes keep no fine cloud; keyframes keep theirs."""
+    """The fusion pass gets each frame's cropped depth kept from tracking while depth_cache_mb lasts
+    and read from the session again after (``recon.CroppedDepth``; the budget here holds about half
+    of the frames): the same cropped raw depth tracking used, and the same mesh, vertex for vertex,
+    as fusing every frame's depth kept in memory (as before) or every frame read again.
+    Non-keyframes keep no fine cloud; keyframes keep theirs."""
     s = Session.load(session)
-    cfg = ReconConfig()
+    frame_mb = s.depth_camera.width_px * s.depth_camera.height_px * 2 / 2**20
+    cfg = ReconConfig(depth_cache_mb=frame_mb * (FRAMES // 2 + 0.5))
     with repeatable_open3d():
         tracks, tracker, _, depths = track_session(s, cfg)
         poses, _ = poses_after_loop_closure(tracks, tracker, cfg)
@@ -208,10 +211,11 @@ def test_fusion_rereads_the_depth_tracking_cropped(session):
             kept.append(np.where(crop_depth(raw.astype(np.float32) * np.float32(s.depth_scale_m),
                                             s.depth_camera, cfg) > 0, raw, np.uint16(0)))
         assert isinstance(depths, recon.CroppedDepth) and len(depths) == len(s)
+        assert sorted(depths.kept) == list(range(FRAMES // 2))  # the first frames, while the budget lasted
         assert all(np.array_equal(depths[i], kept[i]) and depths[i].dtype == np.uint16 for i in range(len(s)))
         mesh_a, surf_a, _ = fuse_session(s, poses, used, cfg, depths)
         mesh_b, surf_b, _ = fuse_session(s, poses, used, cfg, kept)
-        mesh_c, _, _ = fuse_session(s, poses, used, cfg)  # default: read from the session
+        mesh_c, _, _ = fuse_session(s, poses, used, cfg)  # default: every frame read from the session
     assert len(mesh_a.triangles) > 1000
     _meshes_equal(mesh_a, mesh_b)
     _meshes_equal(mesh_a, mesh_c)
