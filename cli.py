@@ -275,11 +275,12 @@ def import_tum(src: Path = typer.Argument(..., help="TUM RGB-D folder (rgb.txt, 
 @user_errors
 def capture_synth(out: Path = typer.Argument(..., help="new session folder"),
                   scene: str = typer.Option("drawer_cabinet", help="drawer_cabinet | storage_box | laptop | bucket | button_panel"),
-                  frames: int = typer.Option(120, help="frames in the 360-degree scan"),
+                  frames: int = typer.Option(120, help="frames in the scan (a 360-degree orbit; in-situ a sweep in front)"),
                   seed: int = typer.Option(0, help="seed of the object's shape, state and placement, the path and the noise"),
                   overwrite: bool = typer.Option(False, help="replace a session already in OUT"),
                   config: Optional[Path] = typer.Option(None, help="JSON file of SynthConfig settings")):
-    """Synthetic L515 scan (ray cast) of an articulated object on a table, with the full truth.
+    """Synthetic L515 scan (ray cast) of an articulated object on a table (or, with a --config of
+    {"setting": "in-situ"}, a kitchen-sized cabinet on a floor against a wall), with the full truth.
 
     Example: python cli.py capture synth scans/cab --scene drawer_cabinet --frames 120 --seed 3
     """

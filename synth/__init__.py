@@ -16,10 +16,11 @@ from core.io import write_bytes_atomic, write_json_atomic, write_png_atomic
 from core.se3 import inv_T, transform_points
 from core.formats import Session, new_session_data
 
-from .render import SynthConfig, make_world, place_object, render_view, scan_trajectory
-from .scenes import SCENE_NAMES, SynthScene, build_scene
+from .render import IN_SITU, SynthConfig, make_world, place_object, render_view, scan_trajectory, wall_plane
+from .scenes import IN_SITU_SCALE, SCENE_NAMES, SynthScene, build_scene, scale_scene
 
-__all__ = ["run", "SynthConfig", "SCENE_NAMES", "build_scene", "gapartnet_annotation", "box_corners"]
+__all__ = ["run", "SynthConfig", "SCENE_NAMES", "IN_SITU_SCALE", "build_scene", "gapartnet_annotation", "box_corners",
+           "object_scale"]
 
 DEVICE = {"name": "synthetic L515", "serial": "synthetic", "firmware": ""}
 # GAPartNet bbox vertex order (CONVENTIONS.md), as signs of (x, y, z) in the part frame
@@ -86,6 +87,14 @@ def ground_truth_object(scene: SynthScene, T_wo: np.ndarray) -> dict:
                        "family": p.family} for p in scene.parts]}
 
 
+def object_scale(cfg: SynthConfig, scene: str) -> float:
+    """The size factor of ``scene`` under ``cfg``: ``cfg.object_scale``, or by default 1 on the
+    table and ``IN_SITU_SCALE[scene]`` in-situ."""
+    if cfg.object_scale is not None:
+        return float(cfg.object_scale)
+    return IN_SITU_SCALE.get(scene, 1.0) if cfg.setting == IN_SITU else 1.0
+
+
 def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed: int = 0,
         cfg: SynthConfig | None = None, overwrite: bool = False, progress=None) -> Session:
     """Render a synthetic scan of ``scene`` into the session folder ``out_dir``.
@@ -104,6 +113,9 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
     bad = cfg.problem()
     if bad:
         raise ToolkitError(f"synthetic camera settings: {bad}")
+    if cfg.setting == IN_SITU and scene not in IN_SITU_SCALE:
+        raise ToolkitError(f"scene {scene!r} is a tabletop object; the in-situ setting (a cabinet on the floor against "
+                           f"a wall) takes: {', '.join(IN_SITU_SCALE)}")
     root = Path(out_dir)
     if root.exists() and not root.is_dir():
         raise ToolkitError(f"{root}: exists and is not a folder; choose a new output folder")
@@ -112,16 +124,29 @@ def run(out_dir, scene: str = "drawer_cabinet", frames: int | None = None, seed:
     # independent streams: the object and trajectory do not change with the rendering settings
     rng_scene, rng_place, rng_traj, rng_render = (np.random.default_rng(s) for s in rng.integers(1 << 63, size=4))
     sc = build_scene(scene, rng_scene)
+    scale = object_scale(cfg, scene)
+    if scale != 1.0:  # meshes, part poses and boxes together: the reference and truth below follow
+        sc = scale_scene(sc, scale)
     T_wo = place_object(rng_place, cfg)
     verts_w = transform_points(T_wo, sc.object_mesh.vertices)
     lo, hi = verts_w.min(0), verts_w.max(0)
     centre = (lo + hi) / 2
-    T_wc = scan_trajectory(n, rng_traj, cfg, target_w=centre, object_radius_m=float(np.linalg.norm(hi - lo) / 2))
+    T_wc = scan_trajectory(n, rng_traj, cfg, target_w=centre, object_radius_m=float(np.linalg.norm(hi - lo) / 2),
+                           front_w=T_wo[:3, 0])
     world = make_world(sc, T_wo, rng_render, cfg)
 
     data = new_session_data(cfg.depth_cam, cfg.depth_scale_m, cfg.color_cam, np.asarray(cfg.T_kc), DEVICE)
     data["synthetic"] = {"scene": scene, "seed": int(seed), "frames": n, "host": sc.host, "config": cfg.to_dict(),
                          "part_ids": "truth/part_ids/NNNNNN.png: 0 none/floor, 1 table, 2 body, 10+k part k"}
+    if cfg.setting == IN_SITU:
+        n_w, d_w = wall_plane(sc, T_wo)
+        data["synthetic"].update({
+            "setting": IN_SITU, "object_scale": scale,
+            "part_ids": "truth/part_ids/NNNNNN.png: 0 none/floor/wall, 2 body, 10+k part k (no table)",
+            "room": {"floor": "z = 0 (world)", "wall_normal_w": n_w.tolist(), "wall_offset_m": d_w,
+                     "wall": "points p of the wall's face: wall_normal_w . p = wall_offset_m; the normal points into the room"}})
+    elif scale != 1.0:
+        data["synthetic"]["object_scale"] = scale
     writer = open_writer(root, data, overwrite)
     truth = root / "truth" / "part_ids"
     if truth.is_dir():

@@ -1,8 +1,11 @@
 """Synthetic L515: Open3D ray casting (CPU) of an object on a textured table, L515-like depth noise,
-a shaded colour image from the colour camera, and a 360-degree hand-held scan trajectory.
+a shaded colour image from the colour camera, and a 360-degree hand-held scan trajectory; or, with
+``setting="in-situ"``, a cabinet standing on a textured floor against a textured wall, scanned along
+arcs in front of it.
 
-World frame w: the table top is the plane z = 0, z up. Depth camera c and colour camera k use
-OpenCV axes (x right, y down, z forward); ``T_kc`` maps depth-camera points into the colour camera.
+World frame w: the support is the plane z = 0 (table top, or the floor in-situ), z up. Depth
+camera c and colour camera k use OpenCV axes (x right, y down, z forward); ``T_kc`` maps
+depth-camera points into the colour camera.
 """
 from __future__ import annotations
 
@@ -22,8 +25,11 @@ L515_COLOR_1280 = PinholeCamera(1280, 720, 907.5, 907.9, 651.6, 365.2)
 _R_KC = rot_axis_angle([0.3, -1.0, 0.2], np.radians(0.25))
 L515_T_KC = tuple(map(tuple, make_T(_R_KC, [0.0003, 0.0141, -0.0046]).round(9)))
 
-# geometry roles in the ray-cast world (index = Open3D geometry id)
-TABLE, FLOOR, OBJECT = 0, 1, 2
+# geometry roles in the ray-cast world. Tabletop: role = Open3D geometry id (table 0, floor 1,
+# object 2); in-situ: geometry 0 is the wall (role WALL), 1 the floor, 2 the object (World.roles).
+TABLE, FLOOR, OBJECT, WALL = 0, 1, 2, 3
+TABLETOP, IN_SITU = "tabletop", "in-situ"
+SETTINGS = (TABLETOP, IN_SITU)
 # part-id image values (truth/part_ids/*.png)
 ID_NONE, ID_TABLE, ID_BODY, ID_PART0 = 0, 1, 2, 10
 
@@ -37,7 +43,8 @@ class SynthConfig:
     """Settings of the synthetic camera (defaults: an Intel L515 at 1024x768 hand-held around the
     object, as in the paper's capture)."""
     frames: int = 120  # frames in the scan (one full 360-degree orbit, or ``orbits`` of them)
-    orbits: float = 1.0  # 360-degree orbits over the scan's frames (long sessions: several loops of one path)
+    orbits: float = 1.0  # 360-degree orbits over the scan's frames (long sessions: several loops of one path); in-situ: arc sweeps
+    setting: str = "tabletop"  # "tabletop": object on a table, orbits; "in-situ": cabinet on the floor against a wall, arcs in front
     fps: float = 4.0  # frames per second for the time stamps (the paper keeps 4 per second)
     depth_camera: PinholeCamera = L515_DEPTH  # full-resolution depth intrinsics
     depth_scale_m: float = L515_DEPTH_SCALE_M  # metres per raw depth unit (L515: 0.25 mm)
@@ -46,7 +53,7 @@ class SynthConfig:
     resolution_scale: float = 1.0  # render both cameras at this fraction of their size (tests: 0.25)
     radius_range_m: tuple = (0.45, 0.70)  # camera distance to the object centre, varies along the orbit
     fit_radius_factor: float = 1.8  # ... but at least this times the object's bounding radius
-    radius_cycles: float = 1.0  # radius oscillations per orbit
+    radius_cycles: float = 1.0  # radius oscillations per orbit (in-situ: per sweep)
     elevation_range_deg: tuple = (20.0, 50.0)  # camera elevation above the table, sinusoidal
     elevation_cycles: float = 2.0  # elevation oscillations per orbit
     jitter_pos_m: float = 0.004  # hand-held wobble of the camera position (std, smooth over frames)
@@ -77,7 +84,14 @@ class SynthConfig:
     table_size_m: tuple = (1.2, 0.8)  # table top extents (x, y), world frame
     table_thickness_m: float = 0.03
     floor_z_m: float = -0.74  # floor height (seen past the table edges)
-    object_offset_m: float = 0.08  # max object offset from the table centre in x and y
+    object_offset_m: float = 0.08  # max object offset from the table centre (in-situ: from the world origin) in x and y
+    object_scale: float | None = None  # object size factor; None: 1 on the table, in-situ the scene's own (drawer cabinet ~0.8 m tall)
+    sweep_deg: float = 70.0  # in-situ: the arc's half-width, camera azimuth either side of the wall's normal
+    sweep_radius_range_m: tuple = (1.3, 2.3)  # in-situ: camera distance to the object centre (~0.9-1.9 m to its front; >= fit_radius_factor x radius)
+    sweep_elevation_range_deg: tuple = (10.0, 40.0)  # in-situ: camera elevation above the object centre, sinusoidal
+    sweep_elevation_cycles: float = 1.0  # in-situ: elevation oscillations per sweep (the radius: radius_cycles per sweep)
+    room_size_m: tuple = (4.0, 3.0, 2.5)  # in-situ: wall width, floor depth in front of the wall, wall height (nothing beyond)
+    room_yaw_deg: float = 15.0  # in-situ: max yaw of the object (and the wall at its back) about z, per seed
 
     def __post_init__(self):  # JSON config files give dicts and lists
         object.__setattr__(self, "depth_camera", _camera(self.depth_camera))
@@ -108,6 +122,22 @@ class SynthConfig:
             return f"elevation_range_deg = {self.elevation_range_deg} must be increasing, within 0-90 deg"
         if not self.grazing_start_deg < self.grazing_full_deg <= 90:
             return "grazing_start_deg must be below grazing_full_deg (<= 90)"
+        if self.setting not in SETTINGS:
+            return f"setting = {self.setting!r} must be one of: {', '.join(SETTINGS)}"
+        if self.object_scale is not None and not 0.1 <= self.object_scale <= 5:
+            return f"object_scale = {self.object_scale} must be in [0.1, 5] (or null: the setting's own)"
+        if not 0 < self.sweep_deg <= 85:
+            return f"sweep_deg = {self.sweep_deg} must be in (0, 85] (the camera stays in front of the wall)"
+        r0, r1 = self.sweep_radius_range_m
+        if not 0.3 <= r0 <= r1 <= 5:
+            return f"sweep_radius_range_m = {self.sweep_radius_range_m} must be increasing, within 0.3-5 m"
+        e0, e1 = self.sweep_elevation_range_deg
+        if not 0 <= e0 <= e1 < 80:
+            return f"sweep_elevation_range_deg = {self.sweep_elevation_range_deg} must be increasing, within 0-80 deg"
+        if len(self.room_size_m) != 3 or not all(1 <= v <= 50 for v in self.room_size_m):
+            return f"room_size_m = {self.room_size_m} must be (wall width, floor depth, wall height), each 1-50 m"
+        if not 0 <= self.room_yaw_deg <= 45:
+            return f"room_yaw_deg = {self.room_yaw_deg} must be in [0, 45] (the light stays in front of the wall)"
         return None
 
     @property
@@ -126,15 +156,38 @@ class SynthConfig:
 # ---- world ----------------------------------------------------------------------------------
 
 @dataclass
+class Texture:
+    """An albedo image on a plane: column u and row v (metres from its centre ``origin_w`` along the
+    unit world directions ``u_w``, ``v_w``) cover ``size_m`` = (extent along u, along v)."""
+    mips: list  # (H, W, 3) float32, then halved (mip levels)
+    size_m: tuple
+    origin_w: np.ndarray
+    u_w: np.ndarray
+    v_w: np.ndarray
+
+
+@dataclass
 class World:
-    """The ray-cast world: table (id 0), floor (id 1), object (id 2), plus what shading needs."""
+    """The ray-cast world: table (id 0), floor (id 1), object (id 2), plus what shading needs
+    (in-situ: wall (id 0), floor (id 1), object (id 2); ``roles`` says which is which)."""
     raycaster: object  # o3d.t.geometry.RaycastingScene
     face_rgb: list  # per geometry (F_g, 3) float32 albedo in [0, 1]
     face_part: np.ndarray  # (F_object,) part index or -1 (body)
-    table_mips: list  # the table top's albedo: (Ht, Wt, 3) float32, then halved (mip levels)
+    table_mips: list  # the table top's albedo: (Ht, Wt, 3) float32, then halved (mip levels); in-situ: []
     table_size_m: tuple
     T_wo: np.ndarray
     wave: np.ndarray = field(default_factory=lambda: np.zeros((3, 4)))  # surface mottling (dir, phase)
+    roles: tuple = (TABLE, FLOOR, OBJECT)  # per geometry id its role (TABLE, FLOOR, OBJECT, WALL)
+    textures: dict = field(default_factory=dict)  # geometry id -> Texture (in-situ: wall and floor)
+    wall_plane_w: tuple | None = None  # in-situ: (unit normal n (3,), offset d): the wall's face is n . p = d
+
+    def role_of(self, geometry_id: np.ndarray) -> np.ndarray:
+        """Roles of geometry ids (any shape; -1 = no hit stays -1)."""
+        gid = np.asarray(geometry_id)
+        if tuple(self.roles) == tuple(range(len(self.roles))):
+            return gid
+        lut = np.asarray(self.roles, np.int64)
+        return np.where(gid >= 0, lut[np.clip(gid, 0, len(lut) - 1)], -1)
 
 
 def make_raycaster(meshes) -> tuple:
@@ -175,7 +228,10 @@ def table_texture(rng, size_m: tuple, texel_m: float = 0.001) -> np.ndarray:
 
 
 def make_world(scene, T_wo: np.ndarray, rng, cfg: SynthConfig) -> World:
-    """Place ``scene.object_mesh`` on the table at ``T_wo`` and build the ray caster."""
+    """Place ``scene.object_mesh`` on the table at ``T_wo`` and build the ray caster (in-situ:
+    ``room_world``)."""
+    if cfg.setting == IN_SITU:
+        return room_world(scene, T_wo, rng, cfg)
     table, floor = table_meshes(cfg)
     obj = scene.object_mesh.copy()
     obj.apply_transform(T_wo)
@@ -201,9 +257,109 @@ def mip_levels(tex: np.ndarray, n: int = 6) -> list:
 
 
 def place_object(rng, cfg: SynthConfig) -> np.ndarray:
-    """T_wo: a seed-dependent yaw and offset on the table top."""
+    """T_wo: a seed-dependent yaw and offset on the table top (in-situ: on the floor, front = world
+    +x within ``room_yaw_deg``, so the ceiling light ``light_dir_w`` is in front of the wall)."""
+    if cfg.setting == IN_SITU:
+        yaw = np.radians(rng.uniform(-cfg.room_yaw_deg, cfg.room_yaw_deg))
+        off = rng.uniform(-cfg.object_offset_m, cfg.object_offset_m, 2)
+        return make_T(rot_axis_angle([0, 0, 1], yaw), [off[0], off[1], 0.0])
     off = rng.uniform(-cfg.object_offset_m, cfg.object_offset_m, 2)
     return make_T(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), [off[0], off[1], 0.0])
+
+
+# ---- in-situ: floor and wall --------------------------------------------------------------------
+
+ROOM_TEXEL_M = 0.004  # floor and wall texture resolution (1.4-4.4 mm pixels at 1-2 m, full resolution)
+WALL_GAP_M = 0.001  # the wall's face this far behind the object's back (no coincident faces)
+
+
+def wall_plane(scene, T_wo: np.ndarray) -> tuple:
+    """(n (3,), d): the in-situ wall's face n . p = d (world), n the object's front (+x_o)
+    direction, the plane ``WALL_GAP_M`` behind the object's back (its lowest x_o)."""
+    n = np.asarray(T_wo[:3, 0], float)
+    n = n / np.linalg.norm(n)
+    back = float(np.min(scene.object_mesh.vertices[:, 0])) - WALL_GAP_M
+    return n, float(n @ (T_wo[:3, 3] + back * n))
+
+
+def room_meshes(cfg: SynthConfig, n_w: np.ndarray, d_m: float, centre_w) -> tuple:
+    """(wall, floor) slab meshes in the world frame for the wall plane n . p = d (n horizontal):
+    the wall ``room_size_m[0]`` wide and ``[2]`` high, its face on the plane; the floor's top at
+    z = 0, from the wall to ``[1]`` in front of it; both centred along the wall on ``centre_w``."""
+    width, depth, height = cfg.room_size_m
+    n = np.array([n_w[0], n_w[1], 0.0])
+    n /= np.linalg.norm(n)
+    t = np.cross([0.0, 0.0, 1.0], n)
+    R = np.stack([n, t, [0.0, 0.0, 1.0]], axis=1)
+    c = np.asarray(centre_w, float)
+    base = c - (n @ c - d_m) * n  # on the wall plane, level with the centre
+    base[2] = 0.0
+    slab = 0.05
+    wall = S.box([slab, width, height + slab], base - slab / 2 * n + [0, 0, (height - slab) / 2], R)
+    floor = S.box([depth + slab, width, slab], base + (depth - slab) / 2 * n - [0, 0, slab / 2], R)
+    return wall, floor, R, base
+
+
+def _noise(rng, w: int, h: int, texel_m: float, octaves) -> np.ndarray:
+    """(h, w) float32 multi-scale smooth noise: per (wavelength_m, amplitude) a bicubic-upsampled
+    Gaussian grid with one cell per wavelength."""
+    import cv2
+
+    out = np.zeros((h, w), np.float32)
+    for wl, amp in octaves:
+        gw, gh = max(2, int(round(w * texel_m / wl))), max(2, int(round(h * texel_m / wl)))
+        g = rng.normal(size=(gh, gw)).astype(np.float32)
+        out += amp * cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC)
+    return out
+
+
+def floor_texture(rng, size_m: tuple, texel_m: float = ROOM_TEXEL_M) -> np.ndarray:
+    """A tiled floor's albedo (H, W, 3) float32 (column = along ``size_m[0]``): 30-45 cm tiles, each
+    a little lighter or darker, 4 mm grout, stone-like mottling at several scales."""
+    w, h = int(round(size_m[0] / texel_m)), int(round(size_m[1] / texel_m))
+    tile = rng.uniform(0.30, 0.45)
+    uu = np.arange(w, dtype=np.float32)[None, :] * texel_m
+    vv = np.arange(h, dtype=np.float32)[:, None] * texel_m
+    iu, iv = np.floor(uu / tile).astype(np.int64), np.floor(vv / tile).astype(np.int64)
+    per_tile = rng.normal(scale=0.05, size=(int(iv.max()) + 1, int(iu.max()) + 1)).astype(np.float32)
+    shade = 1.0 + per_tile[iv, iu] + 0.12 * _noise(rng, w, h, texel_m, ((0.6, 0.4), (0.12, 0.4), (0.03, 0.35), (0.012, 0.25)))
+    grout = (np.minimum(np.mod(uu, tile), tile - np.mod(uu, tile)) < 0.002) | (np.minimum(np.mod(vv, tile), tile - np.mod(vv, tile)) < 0.002)
+    shade = np.where(grout, 0.55, shade)
+    base = np.array(rng.choice([(0.62, 0.60, 0.56), (0.70, 0.64, 0.55), (0.48, 0.47, 0.46), (0.58, 0.50, 0.42)]), np.float32)
+    return np.clip(shade[..., None] * base, 0, 1).astype(np.float32)
+
+
+def wall_texture(rng, size_m: tuple, texel_m: float = ROOM_TEXEL_M) -> np.ndarray:
+    """A painted plaster wall's albedo (H, W, 3) float32 (column = along the wall, row = down): a
+    pale paint with blotchy, fine-grained mottling, so colour odometry has features."""
+    w, h = int(round(size_m[0] / texel_m)), int(round(size_m[1] / texel_m))
+    shade = 1.0 + 0.08 * _noise(rng, w, h, texel_m, ((0.8, 0.25), (0.2, 0.35), (0.05, 0.45), (0.015, 0.45)))
+    base = np.array(rng.choice([(0.86, 0.84, 0.78), (0.78, 0.82, 0.84), (0.80, 0.84, 0.76), (0.88, 0.80, 0.70)]), np.float32)
+    return np.clip(shade[..., None] * base, 0, 1).astype(np.float32)
+
+
+def room_world(scene, T_wo: np.ndarray, rng, cfg: SynthConfig) -> World:
+    """In-situ: ``scene.object_mesh`` at ``T_wo`` standing on a tiled floor (z = 0) with its back
+    to a painted wall; geometry 0 the wall, 1 the floor, 2 the object."""
+    n, d = wall_plane(scene, T_wo)
+    wall, floor, R, base = room_meshes(cfg, n, d, T_wo[:3, 3])
+    obj = scene.object_mesh.copy()
+    obj.apply_transform(T_wo)
+    raycaster, ids = make_raycaster([wall, floor, obj])
+    assert ids == [0, 1, 2]
+    width, depth, height = cfg.room_size_m
+    tex_wall = wall_texture(rng, (width, height))
+    tex_floor = floor_texture(rng, (depth, width))
+    up = np.array([0.0, 0.0, 1.0])
+    textures = {0: Texture(mip_levels(tex_wall), (width, height), base + height / 2 * up, R[:, 1], -up),
+                1: Texture(mip_levels(tex_floor), (depth, width), base + depth / 2 * R[:, 0], R[:, 0], R[:, 1])}
+    rgb = [np.tile(tex_wall.reshape(-1, 3).mean(0), (len(wall.faces), 1)).astype(np.float32),
+           np.tile(tex_floor.reshape(-1, 3).mean(0), (len(floor.faces), 1)).astype(np.float32),
+           scene.object_mesh.visual.face_colors[:, :3].astype(np.float32) / 255]
+    dd = rng.normal(size=(3, 3))
+    wave = np.c_[dd / np.linalg.norm(dd, axis=1, keepdims=True) * rng.uniform(20, 60, (3, 1)), rng.uniform(0, 6.3, 3)]
+    return World(raycaster, rgb, scene.face_part, [], (0.0, 0.0), T_wo, wave, roles=(WALL, FLOOR, OBJECT),
+                 textures=textures, wall_plane_w=(n, d))
 
 
 # ---- ray casting ----------------------------------------------------------------------------
@@ -316,10 +472,11 @@ def hit_albedo(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray) -
 
 
 def part_id_image(world: World, geometry_id: np.ndarray, triangle_id: np.ndarray) -> np.ndarray:
-    """(H, W) uint16: 0 nothing or floor, 1 table, 2 object body, 10 + k part k."""
+    """(H, W) uint16: 0 nothing, floor or wall, 1 table, 2 object body, 10 + k part k."""
     out = np.zeros(geometry_id.shape, np.uint16)
-    out[geometry_id == TABLE] = ID_TABLE
-    on = geometry_id == OBJECT
+    role = world.role_of(geometry_id)
+    out[role == TABLE] = ID_TABLE
+    on = role == OBJECT
     k = world.face_part[triangle_id[on]]
     out[on] = np.where(k < 0, ID_BODY, ID_PART0 + k).astype(np.uint16)
     return out
@@ -343,29 +500,37 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _sample_table(world: World, q: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
-    """(N, 3) table-top albedo at world points q (N, 3) seen with pixel footprints (N,) metres:
-    trilinear between the two mip levels around the footprint (a pixel averages the texture)."""
-    sx, sy = world.table_size_m
-    mips = world.table_mips
+    """(N, 3) table-top albedo at world points q (N, 3) seen with pixel footprints (N,) metres."""
+    return _sample_mips(world.table_mips, world.table_size_m, q[:, 0], q[:, 1], footprint_m)
+
+
+def _sample_mips(mips: list, size_m: tuple, u_m: np.ndarray, v_m: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
+    """(N, 3) albedo of a texture (mip levels) covering ``size_m`` at N points (u_m, v_m: metres
+    from its centre along columns, rows) seen with pixel footprints (N,) metres: trilinear between
+    the two mip levels around the footprint (a pixel averages the texture)."""
+    sx, sy = size_m
     texel = sx / mips[0].shape[1]
     level = np.clip(np.log2(np.maximum(footprint_m / texel, 1.0)), 0, len(mips) - 1.001)
     l0 = level.astype(np.int64)
     w = (level - l0)[:, None].astype(np.float32)
-    out = np.zeros((len(q), 3), np.float32)
+    out = np.zeros((len(u_m), 3), np.float32)
     for L in np.unique(l0):
         m = l0 == L
         a = []
         for tex in (mips[L], mips[L + 1]):
-            a.append(_bilinear(tex, (q[m, 0] + sx / 2) / sx * tex.shape[1] - 0.5, (q[m, 1] + sy / 2) / sy * tex.shape[0] - 0.5))
+            a.append(_bilinear(tex, (u_m[m] + sx / 2) / sx * tex.shape[1] - 0.5, (v_m[m] + sy / 2) / sy * tex.shape[0] - 0.5))
         out[m] = a[0] * (1 - w[m]) + a[1] * w[m]
     return out
 
 
 def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
     """(N, 3) float32 albedo of N hits (geometry ids, triangle ids, world points (N, 3), pixel
-    footprints (N,) m): per-face colours, the table-top texture, a tiled floor, faint mottling."""
+    footprints (N,) m): per-face colours, the table-top texture, a tiled floor, faint mottling
+    (in-situ: the floor's and the wall's textures)."""
     offsets = np.cumsum([0] + [len(c) for c in world.face_rgb])
     alb = np.concatenate(world.face_rgb)[offsets[gid] + tid]
+    if world.textures:
+        return _albedo_textured(world, gid, p_w, footprint_m, alb)
     top = (gid == TABLE) & (np.abs(p_w[:, 2]) < 1e-3)
     if top.any():
         alb[top] = _sample_table(world, p_w[top], footprint_m[top])
@@ -379,6 +544,25 @@ def _albedo(world: World, gid: np.ndarray, tid: np.ndarray, p_w: np.ndarray, foo
     for w in world.wave.astype(np.float32):
         mottle += 0.03 * np.sin(q[:, 0] * w[0] + q[:, 1] * w[1] + q[:, 2] * w[2] + w[3])
     alb[rest] *= mottle[:, None]
+    return alb
+
+
+def _albedo_textured(world: World, gid: np.ndarray, p_w: np.ndarray, footprint_m: np.ndarray, alb: np.ndarray) -> np.ndarray:
+    """``_albedo`` of a world with ``textures`` (in-situ): the textured geometries sampled, faint
+    mottling on the rest."""
+    plain = np.ones(len(gid), bool)
+    for g, tex in world.textures.items():
+        m = gid == g
+        if m.any():
+            q = p_w[m] - tex.origin_w.astype(np.float32)
+            alb[m] = _sample_mips(tex.mips, tex.size_m, q @ tex.u_w.astype(np.float32), q @ tex.v_w.astype(np.float32),
+                                  footprint_m[m])
+            plain &= ~m
+    q = p_w[plain]
+    mottle = np.ones(len(q), np.float32)
+    for w in world.wave.astype(np.float32):
+        mottle += 0.03 * np.sin(q[:, 0] * w[0] + q[:, 1] * w[1] + q[:, 2] * w[2] + w[3])
+    alb[plain] *= mottle[:, None]
     return alb
 
 
@@ -449,12 +633,30 @@ def _smooth_noise(rng, n: int, dims: int, sigma_frames: float = 4.0) -> np.ndarr
     return (y - y.mean(0)) / (y.std(0) + 1e-12)
 
 
+def _hand_held(eye: np.ndarray, target: np.ndarray, rng, cfg: SynthConfig) -> np.ndarray:
+    """(n, 4, 4) T_wc from (n, 3) eye positions aimed at ``target``, with smooth hand-held jitter
+    of the position, the aim point and the orientation."""
+    n_frames = len(eye)
+    eye = eye + cfg.jitter_pos_m * _smooth_noise(rng, n_frames, 3)
+    aim = target + cfg.jitter_target_m * _smooth_noise(rng, n_frames, 3)
+    wob = np.radians(cfg.jitter_rot_deg) * _smooth_noise(rng, n_frames, 3)
+    out = np.empty((n_frames, 4, 4))
+    for i in range(n_frames):
+        T = look_at_T_wc(eye[i], aim[i])
+        ang = np.linalg.norm(wob[i])
+        out[i] = T @ make_T(rot_axis_angle(wob[i], ang)) if ang > 0 else T
+    return out
+
+
 def scan_trajectory(n_frames: int, rng, cfg: SynthConfig, target_w=(0.0, 0.0, 0.15),
-                    object_radius_m: float = 0.2) -> np.ndarray:
+                    object_radius_m: float = 0.2, front_w=(1.0, 0.0, 0.0)) -> np.ndarray:
     """(n, 4, 4) T_wc: ``cfg.orbits`` (normally one) 360-degree orbits around ``target_w`` (world),
     elevation and radius varying sinusoidally (their cycles counted per orbit), smooth hand-held
     jitter, always aimed at the target. The radius is at least ``fit_radius_factor`` times
-    ``object_radius_m`` so the object fits the view."""
+    ``object_radius_m`` so the object fits the view. In-situ: ``sweep_trajectory`` (``front_w``:
+    the wall's normal, the object's front)."""
+    if cfg.setting == IN_SITU:
+        return sweep_trajectory(n_frames, rng, cfg, target_w, object_radius_m, front_w)
     s = np.arange(n_frames) / max(n_frames, 1) * cfg.orbits  # in orbits; x 1.0 leaves one orbit's bits alone
     az = rng.uniform(0, 2 * np.pi) + (1 if rng.uniform() < 0.5 else -1) * 2 * np.pi * s
     e0, e1 = np.radians(cfg.elevation_range_deg)
@@ -464,12 +666,30 @@ def scan_trajectory(n_frames: int, rng, cfg: SynthConfig, target_w=(0.0, 0.0, 0.
     r = (r_lo + r_hi) / 2 + (r_hi - r_lo) / 2 * np.sin(2 * np.pi * cfg.radius_cycles * s + rng.uniform(0, 2 * np.pi))
     target = np.asarray(target_w, float)
     eye = target + np.c_[r * np.cos(elev) * np.cos(az), r * np.cos(elev) * np.sin(az), r * np.sin(elev)]
-    eye += cfg.jitter_pos_m * _smooth_noise(rng, n_frames, 3)
-    aim = target + cfg.jitter_target_m * _smooth_noise(rng, n_frames, 3)
-    wob = np.radians(cfg.jitter_rot_deg) * _smooth_noise(rng, n_frames, 3)
-    out = np.empty((n_frames, 4, 4))
-    for i in range(n_frames):
-        T = look_at_T_wc(eye[i], aim[i])
-        ang = np.linalg.norm(wob[i])
-        out[i] = T @ make_T(rot_axis_angle(wob[i], ang)) if ang > 0 else T
-    return out
+    return _hand_held(eye, target, rng, cfg)
+
+
+def sweep_trajectory(n_frames: int, rng, cfg: SynthConfig, target_w, object_radius_m: float,
+                     front_w=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """(n, 4, 4) T_wc in-situ: ``cfg.orbits`` sweeps (normally one) along an arc in front of the
+    wall, the azimuth going from one end to the other (+-``sweep_deg`` about the horizontal
+    ``front_w``, slowing at the ends; a second sweep comes back), the radius
+    (``sweep_radius_range_m``, at least ``fit_radius_factor`` x ``object_radius_m``; radius_cycles
+    per sweep) and the elevation above the target (``sweep_elevation_range_deg``,
+    sweep_elevation_cycles per sweep) varying sinusoidally, hand-held jitter as ``scan_trajectory``,
+    always aimed at ``target_w``."""
+    s = np.arange(n_frames) / max(n_frames - 1, 1) * cfg.orbits  # in sweeps: the first and last frames at the ends
+    side = 1 if rng.uniform() < 0.5 else -1
+    az = -side * np.radians(cfg.sweep_deg) * np.cos(np.pi * s)
+    e0, e1 = np.radians(cfg.sweep_elevation_range_deg)
+    elev = (e0 + e1) / 2 + (e1 - e0) / 2 * np.sin(2 * np.pi * cfg.sweep_elevation_cycles * s + rng.uniform(0, 2 * np.pi))
+    r_lo = max(cfg.sweep_radius_range_m[0], cfg.fit_radius_factor * object_radius_m)
+    r_hi = max(cfg.sweep_radius_range_m[1], r_lo + 0.05)
+    r = (r_lo + r_hi) / 2 + (r_hi - r_lo) / 2 * np.sin(2 * np.pi * cfg.radius_cycles * s + rng.uniform(0, 2 * np.pi))
+    n = np.array([front_w[0], front_w[1], 0.0], float)
+    n /= np.linalg.norm(n)
+    t = np.cross([0.0, 0.0, 1.0], n)
+    horiz = np.cos(az)[:, None] * n + np.sin(az)[:, None] * t
+    target = np.asarray(target_w, float)
+    eye = target + (r * np.cos(elev))[:, None] * horiz + (r * np.sin(elev))[:, None] * np.array([0.0, 0.0, 1.0])
+    return _hand_held(eye, target, rng, cfg)

@@ -18,6 +18,10 @@ from . import shapes as S
 from .parts import FAMILIES, SynthPart
 
 SCENE_NAMES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
+# in-situ (SynthConfig.setting): the scenes that stand on a floor against a wall, and their default
+# object_scale: a drawer cabinet 0.30-0.45 m tall becomes a 0.63-0.95 m kitchen base cabinet (0.79 m
+# on average), the storage box a 0.6-0.9 m wide cupboard or oven 0.4-0.75 m tall.
+IN_SITU_SCALE = {"drawer_cabinet": 2.1, "storage_box": 2.0}
 
 EX, EY, EZ = np.eye(3)
 WOODS = ((0.55, 0.38, 0.22), (0.74, 0.58, 0.40), (0.86, 0.80, 0.68))
@@ -263,6 +267,23 @@ def button_panel(rng) -> SynthScene:
 
 BUILDERS = {"drawer_cabinet": drawer_cabinet, "storage_box": storage_box, "laptop": laptop,
             "bucket": bucket, "button_panel": button_panel}
+
+
+def scale_scene(scene: SynthScene, factor: float) -> SynthScene:
+    """A copy of ``scene`` ``factor`` times the size (about the object frame's origin, so it still
+    stands on z = 0): meshes, part origins (``T_op`` translations) and box sizes scaled; rotations,
+    colours and the part-face map unchanged."""
+    def scaled(m):
+        m = m.copy()
+        m.apply_scale(factor)
+        return m
+
+    parts = []
+    for p in scene.parts:
+        T = np.array(p.T_op, float)
+        T[:3, 3] *= factor
+        parts.append(SynthPart(p.name, p.cls, T, np.asarray(p.size_m, float) * factor, scaled(p.mesh), p.family))
+    return SynthScene(scene.name, scaled(scene.object_mesh), scene.face_part.copy(), parts, scene.host)
 
 
 def build_scene(name: str, rng: np.random.Generator) -> SynthScene:
