@@ -154,6 +154,14 @@ def nearest_keyframes(eyes_w: np.ndarray, eye_w: np.ndarray, n: int) -> list[int
     return [int(k) for k in np.lexsort((-np.arange(len(d)), d))[:n]]
 
 
+def spread_keyframe(k: int, n: int) -> int:
+    """The k-th (k >= 1) of a sequence of keyframe ids in [0, n) spread evenly whatever n
+    (golden-ratio steps: consecutive ones land far apart, and n of them leave no gap wider than
+    about 3 ids): the targets of the global registrations while tracking stays lost, when the
+    prediction no longer says where the camera is."""
+    return int((k * 0.6180339887498949) % 1.0 * n)
+
+
 @dataclass
 class Keyframe:
     frame: int  # position in the session's frame list
@@ -203,6 +211,7 @@ class Tracker:
     _global_at: int | None = None  # position of the last frame that ran global registration
     _failed_at: int | None = None  # position of the last frame whose re-localisation failed
     global_registrations: int = 0  # how many ran (reported; the budget is relocalise_global_every)
+    _lost_globals: int = 0  # global registrations since the last tracked frame
 
     def predict(self, pos: int) -> np.ndarray | None:
         """Constant-velocity prediction of T_wc for frame ``pos`` (None before the first frame)."""
@@ -276,6 +285,7 @@ class Tracker:
                          keyframe=kid, T_kf_c=r.T_ts, cloud=cloud)
         self._velocity = inv_T(T_last) @ T_wc if gap == 1 else np.eye(4)
         self._last = (pos, T_wc)
+        self._lost_globals = 0
         if cloud.plane is not None:
             self._plane_w = plane_to_frame(cloud.plane, T_wc)
         step_m, step_deg = _step(kf.T_wc, T_wc)
@@ -317,7 +327,8 @@ class Tracker:
     def _relocalise(self, cloud: TrackingCloud, T_prior: np.ndarray):
         """Retry against the nearest keyframes (``relocalise_candidates``) from the prediction and
         from each keyframe's own pose, then, within the budget (``global_allowed``), globally (FPFH +
-        RANSAC) against the nearest. Returns (keyframe id, IcpResult) or (None, None)."""
+        RANSAC): against the nearest the first time since tracking was lost, then against keyframes
+        spread over the whole map (``spread_keyframe``). Returns (keyframe id, IcpResult) or (None, None)."""
         cfg = self.cfg
         ids = self.relocalise_candidates(T_prior)
         for kid in ids:  # nearest first; the first keyframe that gives an acceptable pose wins
@@ -332,7 +343,10 @@ class Tracker:
                 return kid, best
         if not ids or not self.global_allowed():
             return None, None
-        kid = ids[0]
+        # the first global registration since tracking was lost goes to the nearest keyframe; the
+        # prediction then grows stale (the camera moves on while lost), so later ones spread over the map
+        kid = ids[0] if self._lost_globals == 0 else spread_keyframe(self._lost_globals, len(self.keyframes))
+        self._lost_globals += 1
         self._global_at, self.global_registrations = self._pos, self.global_registrations + 1
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)

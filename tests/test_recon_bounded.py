@@ -17,7 +17,7 @@ from core.formats import Session
 from recon import fuse_session, odometry, poses_after_loop_closure, track_session
 from recon.config import ReconConfig
 from recon.loop_closure import loop_candidates
-from recon.odometry import Keyframe, Tracker, nearest_keyframes
+from recon.odometry import Keyframe, Tracker, nearest_keyframes, spread_keyframe
 from recon.preprocess import TrackingCloud, crop_depth
 from synth import SynthConfig
 from synth import run as synth_run
@@ -256,3 +256,43 @@ def test_synthetic_orbits():
     step = np.linalg.norm(np.diff(three[:, :3, 3], axis=0), axis=1)
     assert np.median(step) > 0.02  # it does move: ~3 cm a frame at 3 deg
     assert SynthConfig(orbits=0).problem() is not None and SynthConfig(orbits=2.5).problem() is None
+
+
+def test_global_registration_spreads_over_the_map_while_lost(monkeypatch):
+    """Lost for good (the camera moved on while the prediction stayed at the last pose): the first
+    global registration goes to the keyframe nearest the prediction, the later ones to keyframes
+    spread over the whole map, so one that sees where the camera really is (keyframes 12-15, on
+    the far side of a 30-keyframe orbit) is found after a few tries, not when the camera happens
+    to come back; tracking then resumes there."""
+    cfg = ReconConfig(relocalise_every=1, relocalise_global_every=1)
+    tracker = Tracker(cfg)
+    a = np.arange(30) * 2 * np.pi / 30
+    for k in range(30):
+        eye = [0.6 * np.cos(a[k]), 0.6 * np.sin(a[k]), 0.3]
+        tracker.keyframes.append(Keyframe(k, look_at_T_wc(np.array(eye), np.zeros(3)), _cloud(np.full((600, 3), k, float))))
+    tracker._last = (29, tracker.keyframes[29].T_wc)
+    good = odometry.IcpResult(np.eye(4), 0.9, 0.003, 0.05, False)
+    bad = odometry.IcpResult(np.eye(4), 0.0, 1.0, 0.0, False)
+    seen_from_here = {12, 13, 14, 15}
+    targets = []
+
+    def fake_global(s, t, c):
+        targets.append(int(np.asarray(t.fine.points)[0, 0]))
+        return np.full((4, 4), float(targets[-1]))  # marks the target for the ICP after it
+
+    def fake_register(src, tgt, T_init, T_prior, c):  # only a global registration to a keyframe that sees it works
+        k = int(np.asarray(tgt.fine.points)[0, 0])
+        return good if T_init[0, 0] == k and k in seen_from_here else bad
+
+    monkeypatch.setattr(odometry, "global_register", fake_global)
+    monkeypatch.setattr(odometry, "register", fake_register)
+    frame = _cloud(np.zeros((600, 3)))
+    out = []
+    while not out or out[-1].T_wc is None:
+        out.append(tracker.track(30 + len(out), frame))
+    assert targets[0] == 29  # the nearest to the last pose
+    assert targets[1:] == [spread_keyframe(k, 30) for k in range(1, len(targets))]
+    assert targets[-1] in seen_from_here and len(out) == len(targets) <= 6  # measured: 5 (29, 18, 7, 25, 14)
+    assert f"keyframe {targets[-1]}" in out[-1].relocalised
+    ids = {spread_keyframe(k, 30) for k in range(1, 31)}
+    assert max(np.diff(sorted(ids))) <= 3 and min(ids) <= 2 and max(ids) >= 27  # 30 tries leave no wide gap
