@@ -3,6 +3,7 @@
 an in-situ scene (a cabinet on a floor against a wall, no table) with known truth, with and without
 picks, where the tabletop settings fail."""
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -129,3 +130,28 @@ def test_gt_object_in_situ(in_situ_session, picks):
     assert o["config"]["scene"] == "tabletop" and o["suspect"]
     if not picks:
         assert m > 0.1
+
+
+def test_recon_in_situ_tracks_without_a_table(tmp_path):
+    """A synthetic cabinet on a floor against a wall, 1.3-2.3 m away (quarter resolution, 24 frames
+    over a 40-degree arc): `recon --scene in-situ` tracks every frame within 10 mm ATE (measured
+    3.0 mm; the benchmark's target for in-situ scans) and records the profile; with the tabletop
+    profile (1.2 m depth limit, table removal) it cannot start: an error naming the crop, and
+    nothing written in recon/."""
+    from recon.evaluate import ate
+    from synth import SynthConfig
+    from synth import run as synth_run
+
+    root = tmp_path / "s"
+    synth_run(root, "drawer_cabinet", 24, seed=3, cfg=SynthConfig(setting="in-situ", resolution_scale=0.25, sweep_deg=20.0))
+    r = runner.invoke(cli.app, ["recon", str(root)])
+    assert r.exit_code == 1 and re.search(r"only \d of 24 frames could be tracked", r.output) and "crop" in r.output
+    assert not (root / "recon" / "trajectory.json").exists()
+    r = runner.invoke(cli.app, ["recon", str(root), "--scene", "in-situ"])
+    assert r.exit_code == 0, r.output
+    traj = json.loads((root / "recon" / "trajectory.json").read_text())
+    assert traj["config"]["scene"] == "in-situ" and traj["config"]["track_voxel_m"] == 0.035
+    poses = [None if f["T_wc"] is None else np.array(f["T_wc"]) for f in traj["frames"]]
+    assert all(T is not None for T in poses)
+    err, _, _ = ate(poses, Session.load(root).gt_T_wc())
+    assert err < 0.010
