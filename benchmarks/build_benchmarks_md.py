@@ -23,6 +23,8 @@ MEASURES = {
     "safag": ["safag", "synth", "core/gapart.py"],
     "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline", "core/gapart.py"],
     "batch": ["pipeline", "recon", "gt_tools", "eval", "safag", "core"],
+    "recon_long": ["recon", "synth", "core/camera.py", "core/se3.py"],
+    "recon_insitu": ["recon", "synth", "core/camera.py", "core/se3.py", "benchmarks/recon_baselines.py"],
     "safag_ddp": ["safag"],
     "capture": ["capture"],
     "synth": ["synth"],
@@ -43,6 +45,16 @@ HEADLINES = [
     ("recon", "recon: time per frame, synthetic mean",
      lambda d: _mean([{**r, "t": r["ms_per_frame"]["total"]} for r in d["rows"]], "t"), "ms", "<= 250",
      lambda v: v <= 250),
+    ("recon_long", "recon: 1000 frames, cost of the last 100 over the first 100 (CPU time)",
+     lambda d: d["rows"][0]["frame_cpu_ratio"], "x", "<= 1.2", lambda v: v <= 1.2),
+    ("recon_long", "recon: 1000 frames, peak memory", lambda d: d["rows"][0]["peak_rss_mb"], "MB", "<= 2048",
+     lambda v: v <= 2048),
+    ("recon_insitu", "recon: in-situ synthetic ATE (--scene in-situ)",
+     lambda d: 1000 * next(r for r in d["rows"] if r["session"] == "synthetic" and r["method"].startswith("ours"))["ate_m"],
+     "mm", "<= 10", lambda v: v <= 10),
+    ("recon_insitu", "recon: real 1000-frame in-situ ATE (7-Scenes redkitchen, --scene in-situ)",
+     lambda d: 1000 * next(r for r in d["rows"] if r["session"] == "real" and r["method"].startswith("ours"))["ate_m"],
+     "mm", "<= 20", lambda v: v <= 20),
     ("gt", "gt: object registrations correct", lambda d: 100 * d["success"] / d["n"], "%", "100", lambda v: v >= 100),
     ("gt", "gt: picks, rotation error median", lambda d: d["picks_rot_median_deg"], "deg", "<= 0.5", lambda v: v <= 0.5),
     ("gt_uncertainty", "gt: labels inside their 95 % bound (held-out seeds, picks), rotation",
@@ -118,7 +130,7 @@ def headline_table(data: dict) -> str:
             continue
         try:
             v = get(d)
-        except (KeyError, TypeError, ZeroDivisionError):
+        except (KeyError, TypeError, ZeroDivisionError, StopIteration):
             continue
         ok = "-" if met is None else ("yes" if met(v) else "**no**")
         commit = d.get("commit") or "not recorded"
