@@ -248,7 +248,7 @@ def report(rows: list[dict], wall_s: float, peak_mb: float) -> str:
         lines += ["", "Milliseconds per frame at " + syn[0]["size"] + " (mean over the synthetic sessions; "
                   "preprocess = read + crop + plane + downsample, icp = tracking incl. normals of keyframes and "
                   "re-localisation, loop_closure = loop ICP + pose graph, fusion_prepare = read colour and "
-                  "register it to depth, read and crop the depth again (it is not kept from tracking), fusion = TSDF integration, mesh_extraction once per scan, "
+                  "register it to depth (the cropped depth is kept from tracking up to depth_cache_mb, here all of it), fusion = TSDF integration, mesh_extraction once per scan, "
                   "refine = the model's surface points + frame-to-model ICP of every frame):", "",
                   "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
                   "| " + " | ".join(f"{np.mean([r['ms_per_frame'][k] for r in syn]):.1f}" for k in keys) + " |",
@@ -311,16 +311,20 @@ def lost_stretch_session(cache: Path, base: Path, other: Path, n: int, start: in
     return root
 
 
-def long_worker(root: Path, out: Path) -> None:
-    """Run `recon.run` on ``root`` (this process does nothing else: its peak memory is recon's) and
-    write per-frame times (from the progress callback), step times, counts and peak memory to
-    ``out``. Global registrations are counted by wrapping ``recon.odometry.global_register``."""
+def long_worker(root: Path, out: Path, scene: str = "tabletop") -> None:
+    """Run `recon.run` with the ``scene`` profile on ``root`` (this process does nothing else: its
+    peak memory is recon's) and write per-frame wall and CPU times (from the progress callback;
+    CPU time of all of the process's threads, which the machine's other load changes less), step
+    times, counts and peak memory to ``out``. Global registrations are counted by wrapping
+    ``recon.odometry.global_register``."""
     import json
 
     import recon
     from recon import odometry
+    from recon.config import ReconConfig
 
     stamps = {"tracking": [], "fusion": []}
+    cpu = {"tracking": [], "fusion": []}
     global_at = []
     real = odometry.global_register
 
@@ -328,18 +332,24 @@ def long_worker(root: Path, out: Path) -> None:
         global_at.append(len(stamps["tracking"]))  # the frame being tracked
         return real(*args)
 
+    def stamp(stage, done, total):
+        stamps[stage].append(time.perf_counter())
+        cpu[stage].append(time.process_time())
+
     odometry.global_register = counted
-    t0 = time.perf_counter()
-    summary = recon.run(root, progress=lambda stage, done, total: stamps[stage].append(time.perf_counter()))
+    t0, c0 = time.perf_counter(), time.process_time()
+    summary = recon.run(root, ReconConfig.for_scene(scene), progress=stamp)
     wall = time.perf_counter() - t0
     fusion_start = stamps["tracking"][-1] + summary["timing_s"]["loop_closure"]
     out.write_text(json.dumps({
         "wall_s": wall, "peak_rss_mb": peak_rss_mb(), "summary": summary, "global_registration_frames": global_at,
         "tracking_ms": (1000 * np.diff([t0] + stamps["tracking"])).tolist(),
-        "fusion_ms": (1000 * np.diff([fusion_start] + stamps["fusion"])).tolist()}))
+        "fusion_ms": (1000 * np.diff([fusion_start] + stamps["fusion"])).tolist(),
+        "tracking_cpu_ms": (1000 * np.diff([c0] + cpu["tracking"])).tolist(),
+        "fusion_cpu_ms": (1000 * np.diff(cpu["fusion"])).tolist()}))  # frames 1..N-1: fusion's start is not stamped
 
 
-def long_session(root: Path, lost: range | None = None) -> dict:
+def long_session(root: Path, lost: range | None = None, scene: str = "tabletop") -> dict:
     """One session through `long_worker` in a subprocess; figures of its first and last WINDOW
     frames (and of the ``lost`` stretch)."""
     import json
@@ -348,7 +358,8 @@ def long_session(root: Path, lost: range | None = None) -> dict:
     from recon.evaluate import ate
 
     out = root.parent / f"{root.name}.worker.json"
-    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--long-worker", str(root), str(out)], check=True)
+    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--long-worker", str(root), str(out), scene],
+                   check=True)
     w = json.loads(out.read_text())
     s = Session.load(root)
     traj = json.loads((root / "recon" / "trajectory.json").read_text())
@@ -368,6 +379,10 @@ def long_session(root: Path, lost: range | None = None) -> dict:
            "tracked": w["summary"]["tracked"], "relocalised": w["summary"]["relocalised"],
            "global_registrations": len(w["global_registration_frames"]),
            "ate_m": err, "ate_max_m": float(per_frame.max()), "ate_frames": len(per_frame)}
+    tc, fc = np.array(w["tracking_cpu_ms"]), np.array(w["fusion_cpu_ms"])
+    row["frame_cpu_first_ms"] = float(tc[:WINDOW].mean() + fc[:WINDOW].mean())
+    row["frame_cpu_last_ms"] = float(tc[-WINDOW:].mean() + fc[-WINDOW:].mean())
+    row["frame_cpu_ratio"] = row["frame_cpu_last_ms"] / row["frame_cpu_first_ms"]
     row["tracking_ratio"] = row["tracking_last_ms"] / row["tracking_first_ms"]
     row["frame_ratio"] = ((row["tracking_last_ms"] + row["fusion_last_ms"])
                           / (row["tracking_first_ms"] + row["fusion_first_ms"]))
@@ -394,10 +409,13 @@ def long_report(rows: list[dict], wall_s: float) -> str:
              f"depth at resolution_scale {LONG['resolution_scale']}; the failure-heavy session is its first "
              f"{LOST['frames']} frames with {OTHER['frames']} frames of a {OTHER['scene']} (seed {OTHER['seed']}) "
              f"at {LOST['start']}-{LOST['start'] + OTHER['frames'] - 1}. Per frame: tracking = read + crop + "
-             "tracking cloud + ICP + re-localisation; fusion = read the depth again + colour + TSDF. "
+             "tracking cloud + ICP + re-localisation; fusion = the cropped depth (kept up to depth_cache_mb, "
+             f"{c.depth_cache_mb:.0f} MB, else read again) + colour + TSDF. Frame ratio: tracking + fusion of the "
+             f"last {WINDOW} frames over the first {WINDOW}, by wall time and by CPU time (all threads; the "
+             "machine's other load moves it less). "
              "ATE: rigid alignment, RMSE, over the frames of the scanned object (the spliced frames left out).\n",
              f"| session | size | frames tracked | tracking ms/frame first {WINDOW} / last {WINDOW} (ratio) | "
-             f"fusion ms/frame first / last | frame ratio | loop closure / mesh / refine / pose check s | "
+             f"fusion ms/frame first / last | frame ratio wall / CPU | loop closure / mesh / refine / pose check s | "
              "keyframes | loops | reloc. | global reg. | peak MB | ATE mm (max) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -405,7 +423,7 @@ def long_report(rows: list[dict], wall_s: float) -> str:
         lines.append(
             f"| {r['session']} | {r['size']} | {r['tracked']}/{r['frames']} | {r['tracking_first_ms']:.0f} / "
             f"{r['tracking_last_ms']:.0f} ({r['tracking_ratio']:.2f}) | {r['fusion_first_ms']:.0f} / "
-            f"{r['fusion_last_ms']:.0f} | {r['frame_ratio']:.2f} | {p['loop_closure']:.1f} / {p['mesh_extraction']:.1f} / "
+            f"{r['fusion_last_ms']:.0f} | {r['frame_ratio']:.2f} / {r['frame_cpu_ratio']:.2f} | {p['loop_closure']:.1f} / {p['mesh_extraction']:.1f} / "
             f"{p['refine']:.1f} / {p['pose_check']:.1f} | {r['keyframes']} | {r['loop_edges']} | {r['relocalised']} | "
             f"{r['global_registrations']} | {r['peak_rss_mb']:.0f} | {r['ate_m'] * 1000:.2f} ({r['ate_max_m'] * 1000:.1f}) |")
     for r in rows:
@@ -418,8 +436,8 @@ def long_report(rows: list[dict], wall_s: float) -> str:
                           f"given a pose; tracking back at frame {L['back_at_frame']}."]
     big = rows[0]
     lines += ["", f"Verdict: per-frame cost of the last {WINDOW} frames "
-                  f"{'within' if big['frame_ratio'] <= 1.2 else 'NOT within'} 1.2x of the first {WINDOW} "
-                  f"({big['frame_ratio']:.2f}x, tracking + fusion); peak memory {big['peak_rss_mb']:.0f} MB "
+                  f"{'within' if max(big['frame_ratio'], big['frame_cpu_ratio']) <= 1.2 else 'NOT within'} 1.2x of the first {WINDOW} "
+                  f"({big['frame_ratio']:.2f}x wall, {big['frame_cpu_ratio']:.2f}x CPU, tracking + fusion); peak memory {big['peak_rss_mb']:.0f} MB "
                   f"({'met' if big['peak_rss_mb'] <= 2048 else 'MISSED'}: target <= 2 GB for {big['frames']} frames). "
                   f"Wall time of the section: {wall_s / 60:.1f} min (rendering excluded)."]
     return "\n".join(lines)
@@ -439,9 +457,105 @@ def run_long(cache: Path) -> None:
                  {"rows": rows, "wall_s": wall, "long": LONG, "other": OTHER, "lost": LOST})
 
 
+# ---- section "insitu": no table, 0.5-3 m, and the baselines on the same frames ------------------
+
+INSITU = {"scene": "drawer_cabinet", "seed": 501, "frames": 240, "setting": "in-situ", "orbits": 2,
+          "resolution_scale": 0.625}  # test seed: the profile was chosen on seeds 401 (one sweep) and 402 (two)
+
+
+def trajectory_errors(poses: list, gt: np.ndarray) -> dict:
+    """ATE (rigid alignment, RMSE) and RPE over 1 frame (translation RMSE, rotation RMSE) of ``poses``
+    (4x4 T_wc or None) against ``gt`` (N, 4, 4), over the frames with a pose; ``recon.check``'s
+    functions, as `recon-check` computes them."""
+    from recon.check import absolute_trajectory_error, error_stats, frame_pairs, relative_pose_error
+
+    ok = np.array([T is not None for T in poses])
+    if ok.sum() < 3:
+        return {"posed": int(ok.sum()), "ate_m": None, "rpe_m": None, "rpe_deg": None}
+    P = np.array([np.eye(4) if T is None else np.asarray(T) for T in poses])
+    _, err = absolute_trajectory_error(P[ok], gt[ok])
+    pairs, _ = frame_pairs(ok, 1)
+    t, r = relative_pose_error(P, gt, pairs)
+    return {"posed": int(ok.sum()), "ate_m": error_stats(err)["rmse"], "ate_max_m": float(err.max()),
+            "rpe_m": error_stats(t)["rmse"], "rpe_deg": float(np.degrees(error_stats(r)["rmse"] or 0.0))}
+
+
+def insitu_rows(root: Path, label: str, baselines: bool) -> list[dict]:
+    """Ours (the in-situ profile, `long_worker` in its own process) and the baselines
+    (benchmarks/recon_baselines.py, their tuned settings) on the session at ``root``."""
+    import json
+
+    from core.formats import Session
+
+    s = Session.load(root)
+    gt = s.gt_T_wc()
+    r = long_session(root, scene="in-situ")
+    traj = json.loads((root / "recon" / "trajectory.json").read_text())
+    ours = [None if f["T_wc"] is None else np.array(f["T_wc"]) for f in traj["frames"]]
+    rows = [{"session": label, "method": "ours (recon --scene in-situ)", "frames": len(s),
+             "ms_per_frame": 1000 * r["wall_s"] / len(s), "peak_rss_mb": r["peak_rss_mb"],
+             "frame_ratio": r["frame_ratio"], "frame_cpu_ratio": r["frame_cpu_ratio"],
+             **trajectory_errors(ours, gt)}]
+    if baselines:
+        from benchmarks.recon_baselines import run_baselines
+
+        for name, b in run_baselines(root).items():
+            rows.append({"session": label, "method": name, "frames": len(s), "ms_per_frame": b["ms_per_frame"],
+                         "failures": b["failures"], "settings": b["settings"], **trajectory_errors(b["poses"], gt)})
+    return rows
+
+
+def insitu_report(rows: list[dict], wall_s: float, real: Path | None) -> str:
+    def mm(v):
+        return "-" if v is None else f"{1000 * v:.1f}"
+
+    def peak(r):
+        return f"{r['peak_rss_mb']:.0f}" if r.get("peak_rss_mb") else "-"
+
+    lines = [f"Synthetic in-situ: {INSITU['scene']} x2.1 (a 0.8 m kitchen base cabinet) on a floor against a wall, "
+             f"seed {INSITU['seed']}, {INSITU['frames']} frames in {INSITU['orbits']} sweeps of +-70 deg 1.3-2.3 m "
+             f"away, depth at resolution_scale {INSITU['resolution_scale']} (640x480); the profile was chosen on "
+             "seeds 401 and 402 only (docs/recon.md, Scene profiles). "
+             + (f"Real: {real} (7-Scenes redkitchen, 1000 Kinect v1 frames at 640x480, the copy in "
+                "andyzeng/tsdf-fusion-python's data folder; reference poses from KinectFusion, not motion capture; "
+                "imported with `capture import tsdf-fusion`), run once with the profile as chosen on the synthetic "
+                "seeds." if real else "Real in-situ sequence: not run (pass --real-insitu SESSION).")
+             + " Every method on the same frames; ATE: rigid alignment (no scale), RMSE over the frames it posed; "
+             "RPE: 1-frame steps, RMSE. ms/frame: wall time of the whole run over its frames on this loaded "
+             "2-core machine (ours: tracking, loop closure, fusion, refinement and pose check; the baselines: "
+             "their odometry only). Baseline settings and how they were tuned: docs/recon_baselines.md.", "",
+             "| session | method | posed / frames | ATE mm (max) | RPE mm / deg | ms/frame | peak MB |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['session']} | {r['method']} | {r['posed']}/{r['frames']} | {mm(r['ate_m'])} "
+                     f"({mm(r.get('ate_max_m'))}) | {mm(r['rpe_m'])} / {r['rpe_deg'] or 0:.3f} | "
+                     f"{r['ms_per_frame']:.0f} | {peak(r)} |")
+    ours = {r["session"]: r for r in rows if r["method"].startswith("ours")}
+    verdict = []
+    for sess, target in (("synthetic", 10), ("real", 20)):
+        if sess in ours and ours[sess]["ate_m"] is not None:
+            a = 1000 * ours[sess]["ate_m"]
+            verdict.append(f"{sess} ATE {a:.1f} mm: target <= {target} mm {'met' if a <= target else 'MISSED'}")
+    lines += ["", "Verdict: " + "; ".join(verdict) + f". Wall time of the section: {wall_s / 60:.1f} min."]
+    return "\n".join(lines)
+
+
+def run_insitu(cache: Path, real: Path | None, baselines: bool = True) -> None:
+    t0 = time.perf_counter()
+    rows = insitu_rows(synth_long(cache, INSITU), "synthetic", baselines)
+    if real is not None:
+        rows += insitu_rows(real, "real", baselines)
+    for r in rows:
+        print({k: v for k, v in r.items() if k != "settings"}, flush=True)
+    wall = time.perf_counter() - t0
+    write_result("recon_insitu", "Reconstruction in situ: no table, 0.5-3 m, with baselines",
+                 insitu_report(rows, wall, real), {"rows": rows, "wall_s": wall, "insitu": INSITU,
+                                                   "real": str(real) if real else None})
+
+
 def main() -> None:
-    if len(sys.argv) == 4 and sys.argv[1] == "--long-worker":  # internal: one session of section "long"
-        long_worker(Path(sys.argv[2]), Path(sys.argv[3]))
+    if len(sys.argv) in (4, 5) and sys.argv[1] == "--long-worker":  # internal: one session of "long" / "insitu"
+        long_worker(Path(sys.argv[2]), Path(sys.argv[3]), *sys.argv[4:])
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", default="101,102,103,104,105", help="one seed per scene, in SCENES order")
@@ -455,13 +569,18 @@ def main() -> None:
                          "recon.json (it does not depend on our code; it takes ~30 of the ~40 minutes)")
     ap.add_argument("--rerender", action="store_true",
                     help="rewrite recon.md from the rows in results/recon.json (no measuring)")
-    ap.add_argument("--sections", default="scans,long",
+    ap.add_argument("--sections", default="scans,long,insitu",
                     help="comma-separated: scans (the 120-frame scans and the tote: results/recon.md), "
-                         "long (1000-frame and lost-tracking sessions: results/recon_long.md)")
+                         "long (1000-frame and lost-tracking sessions: results/recon_long.md), "
+                         "insitu (no table, with the baselines: results/recon_insitu.md)")
+    ap.add_argument("--real-insitu", type=Path, default=None,
+                    help="a session of a real in-situ sequence with reference poses for section insitu (e.g. "
+                         "7-Scenes redkitchen imported with `capture import tsdf-fusion`: docs/recon.md)")
     a = ap.parse_args()
     sections = set(a.sections.split(","))
-    if not sections <= {"scans", "long"}:
-        ap.error(f"--sections: unknown {', '.join(sorted(sections - {'scans', 'long'}))}; choose scans, long")
+    known = {"scans", "long", "insitu"}
+    if not sections <= known:
+        ap.error(f"--sections: unknown {', '.join(sorted(sections - known))}; choose from {', '.join(sorted(known))}")
     if a.rerender:
         import json
 
@@ -473,6 +592,8 @@ def main() -> None:
         write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy", body, d)
         return
     a.cache.mkdir(parents=True, exist_ok=True)
+    if "insitu" in sections:
+        run_insitu(a.cache, a.real_insitu)
     if "long" in sections:
         run_long(a.cache)
     if "scans" in sections:

@@ -307,3 +307,40 @@ def test_recon_then_check_on_a_synthetic_scan(tmp_path):
     assert c["ate"]["rmse_mm"] == pytest.approx(rmse_m * 1000, abs=1e-9)  # the same computation
     assert c["ate"]["rmse_mm"] < 20  # a tracked scan: millimetres (test_recon.py holds the real bound)
     assert c["settings"]["stamps"] == "stamp_s"
+
+
+def test_figures_match_evo(tmp_path):
+    """evo (evo_ape / evo_rpe's library) on the two TUM files recon-check wrote gives the same ATE
+    and RPE as check.json: APE of the translation after an SE(3) alignment (no scale), RPE over
+    1-frame steps (translation and rotation angle), each to 1e-6 relative (the TUM files print 9-10
+    significant digits; the figures are millimetres). A trajectory without lost frames: evo pairs
+    the frames either side of a gap, recon-check skips such pairs (docs/recon.md)."""
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    root = tmp_path / "s"
+    T_true = make_session(root)
+    rng = np.random.default_rng(4)
+    T_est = {i: make_T(Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix(), rng.normal(0, 0.004, 3))
+             @ ARBITRARY_T @ T_true[i] for i in range(N_FRAMES)}  # another world, mm and sub-degree errors
+    write_trajectory(root, T_est)
+    assert runner.invoke(cli.app, ["recon-check", str(root)]).exit_code == 0
+    out = root / "recon" / "check"
+    c = json.loads((out / "check.json").read_text())
+    ref = file_interface.read_tum_trajectory_file(str(out / "groundtruth.tum"))
+    est = file_interface.read_tum_trajectory_file(str(out / "estimate.tum"))
+    ref, est = sync.associate_trajectories(ref, est, max_diff=0.01)
+    rpe = {}
+    for what, rel in (("translation", metrics.PoseRelation.translation_part),
+                      ("rotation", metrics.PoseRelation.rotation_angle_deg)):
+        m = metrics.RPE(rel, delta=1, delta_unit=metrics.Unit.frames, all_pairs=False)
+        m.process_data((ref, est))
+        rpe[what] = m.get_statistic(metrics.StatisticsType.rmse)
+    est.align(ref, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    assert c["ate"]["rmse_mm"] > 1.0  # errors a scorer must see
+    assert c["ate"]["rmse_mm"] == pytest.approx(1000 * ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)
+    assert c["ate"]["max_mm"] == pytest.approx(1000 * ape.get_statistic(metrics.StatisticsType.max), rel=1e-6)
+    assert c["rpe"]["translation"]["rmse_mm"] == pytest.approx(1000 * rpe["translation"], rel=1e-6)
+    assert c["rpe"]["rotation"]["rmse_deg"] == pytest.approx(rpe["rotation"], rel=1e-6)
