@@ -108,10 +108,11 @@ class ReconConfig:
     predicted camera (not the most recent: on a session of several loops the nearest may be a loop
     older), then by global registration."""
     relocalise_every: PositiveInt = 5
-    """After a frame whose re-localisation failed, the next relocalise_every - 1 frames are not
-    re-localised (each is still registered to the current keyframe, and dropped when that fails):
-    while tracking stayed lost every frame retried every candidate keyframe, ~25 s a frame at
-    640x480 (docs/recon.md, Bounded cost and memory)."""
+    """The first relocalise_every frames after tracking is lost are all re-localised; after that, a
+    frame whose re-localisation failed pauses it for the next relocalise_every - 1 frames (each is
+    still registered to the current keyframe, and dropped when that fails): while tracking stayed
+    lost every frame retried every candidate keyframe, ~25 s a frame at 640x480 (docs/recon.md,
+    Bounded cost and memory)."""
     relocalise_global_every: PositiveInt = 10
     """Global registration (FPFH + RANSAC) runs for at most one frame in this many; a frame that fails
     sooner after the last one tries only the nearest keyframes. It costs seconds, and while tracking

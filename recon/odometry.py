@@ -212,6 +212,7 @@ class Tracker:
     _failed_at: int | None = None  # position of the last frame whose re-localisation failed
     global_registrations: int = 0  # how many ran (reported; the budget is relocalise_global_every)
     _lost_globals: int = 0  # global registrations since the last tracked frame
+    _lost_since: int | None = None  # position of the first frame lost since the last tracked one
 
     def predict(self, pos: int) -> np.ndarray | None:
         """Constant-velocity prediction of T_wc for frame ``pos`` (None before the first frame)."""
@@ -263,6 +264,8 @@ class Tracker:
         # after 21 lost frames was taken, and the rest of the session followed it: ATE 293 mm)
         resume = cfg.relocalise_min_fitness if gap > 1 else None
         failed = not self._good(r, resume) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
+        if failed and self._lost_since is None:
+            self._lost_since = pos
         if failed or r.fitness < cfg.relocalise_min_fitness:  # lost, or a doubtful local minimum
             why = (f"fitness {r.fitness:.2f}, inlier RMSE {r.inlier_rmse_m * 1000:.1f} mm, "
                    f"{step_m * 1000:.0f} mm / {step_deg:.1f} deg from the prediction")
@@ -285,7 +288,7 @@ class Tracker:
                          keyframe=kid, T_kf_c=r.T_ts, cloud=cloud)
         self._velocity = inv_T(T_last) @ T_wc if gap == 1 else np.eye(4)
         self._last = (pos, T_wc)
-        self._lost_globals = 0
+        self._lost_globals, self._lost_since = 0, None
         if cloud.plane is not None:
             self._plane_w = plane_to_frame(cloud.plane, T_wc)
         step_m, step_deg = _step(kf.T_wc, T_wc)
@@ -313,10 +316,15 @@ class Tracker:
         return nearest_keyframes(eyes, T_prior[:3, 3], self.cfg.relocalise_keyframes)
 
     def relocalise_allowed(self) -> bool:
-        """Whether the frame being tracked may be re-localised: no re-localisation failed in the last
-        relocalise_every - 1 frames. While tracking stays lost each one retried every candidate
-        keyframe, registrations that fail slowly (~25 s a frame at 640x480 with the global one)."""
-        return self._failed_at is None or self._pos - self._failed_at >= self.cfg.relocalise_every
+        """Whether the frame being tracked may be re-localised: within the first relocalise_every
+        frames since tracking was lost every frame may (a short loss, a fast motion, gets every
+        chance); after that only when no re-localisation failed in the last relocalise_every - 1
+        frames. While tracking stays lost each one retried every candidate keyframe, registrations
+        that fail slowly (~25 s a frame at 640x480 with the global one)."""
+        if self._failed_at is None or self._lost_since is None:
+            return True
+        every = self.cfg.relocalise_every
+        return self._pos - self._lost_since < every or self._pos - self._failed_at >= every
 
     def global_allowed(self) -> bool:
         """Whether the frame being tracked may run global registration: none ran in the last

@@ -19,7 +19,9 @@ from pipeline.manifest import load_manifest
 
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
-SCENE, FRAMES, SCALE = "storage_box", 16, 0.25  # a 16-frame orbit at quarter resolution: ~15 s per session
+# a 24-frame orbit at quarter resolution (~20 s per session): 15 deg a frame; at 16 frames (22.5 deg, past
+# max_step_deg) tracking failed on most frames and seed 2 went through only by repeated global registration
+SCENE, FRAMES, SCALE = "storage_box", 24, 0.25
 
 
 def _capture(root, seed):

@@ -86,10 +86,11 @@ def _lost_stretch(monkeypatch, cfg, n_lost=23):
 
 @pytest.mark.parametrize("every", [1, 5])
 def test_relocalisation_pauses_after_a_failure(monkeypatch, every):
-    """While tracking stays lost, only one frame in relocalise_every is re-localised (each retries
-    every candidate keyframe); the others are dropped as paused, after their own registration."""
+    """The first relocalise_every frames of a loss are all re-localised; while tracking stays lost
+    after that, only one frame in relocalise_every is (each retries every candidate keyframe); the
+    others are dropped as paused, after their own registration."""
     lost, ran = _lost_stretch(monkeypatch, ReconConfig(relocalise_every=every))
-    assert ran == list(range(1, 24, every))
+    assert ran == list(range(1, every + 1)) + list(range(2 * every, 24, every))  # 5: 1-5, 10, 15, 20
     assert all(t.T_wc is None for t in lost)
     paused = [i + 1 for i, t in enumerate(lost) if "re-localisation paused" in t.dropped_reason]
     assert paused == [p for p in range(1, 24) if p not in ran]
