@@ -11,11 +11,9 @@ from typing import ClassVar
 
 from core.config import PerStage
 
-SCENES = ("tabletop", "in-situ")  # the scene profiles, as recon's (recon/config.py SCENE_PROFILES)
-
 # What the in-situ profile changes (a cabinet in place, 0.5-3 m, no table): the support is the floor,
-# walls are removed, sizes and tolerances scale with the range. Chosen on the development session
-# (docs/gt.md, Scene profiles).
+# walls are removed, sizes and tolerances scale with the range. Set by scaling the tabletop values
+# with the range and checked on the tests' cabinet against a wall, not tuned (docs/gt.md, In-situ scenes).
 OBJECT_IN_SITU = {
     "max_depth_m": 3.0, "accum_voxel_m": 0.008, "plane_voxel_m": 0.02, "plane_dist_m": 0.015,
     "max_height_m": 2.5, "cluster_eps_m": 0.05, "wall_min_extent_m": 1.2, "picks_crop_m": 0.02,

@@ -111,7 +111,7 @@ def fuse_session(s: Session, poses, used, cfg: ReconConfig, depths=None, progres
     for i in range(len(s)):
         if used[i]:
             t0 = time.perf_counter()
-            raw = depths[i]  # one frame at a time: a CroppedDepth reads it from the session now
+            raw = depths[i]  # kept from tracking, or read from the session now (CroppedDepth)
             depth_m = raw.astype(np.float32) * scale  # same values crop_depth gave in pass 1
             rgb = register_color(s.read_color(i), depth_m)
             t1 = time.perf_counter()
