@@ -131,17 +131,17 @@ def _wait_for_lock(wait: bool) -> None:
     lock.WAIT_DEFAULT = wait
 
 
-def _load_config(stage_config_cls, path: Optional[Path], session: Optional[Path] = None):
-    """The stage's settings from ``path``; a gt stage's scene profile defaults to the one recon ran
-    with on ``session`` (recon/trajectory.json)."""
-    from core.config import load_config
+def _load_config(stage: str, path: Optional[Path], session: Optional[Path] = None):
+    """The settings of ``stage`` (pipeline.settings.STAGE_CONFIGS) from ``path``; a gt stage's scene
+    profile defaults to the one recon ran with on ``session`` (recon/trajectory.json)."""
+    from pipeline.settings import stage_settings_from_files
 
     scene = None
-    if session is not None and getattr(stage_config_cls, "PROFILES", None):
+    if session is not None:
         from core.formats import Session, recon_scene
 
         scene = recon_scene(Session.load(session))
-    return load_config(stage_config_cls, path, profile_default=scene)
+    return stage_settings_from_files({stage: path}, recon_scene=scene)[stage]
 
 
 # ==== capture ==============================================================================
@@ -430,9 +430,8 @@ def gt_object(session: Path = typer.Argument(..., help="session folder with reco
     """
     _wait_for_lock(wait)
     from gt_tools import run_object
-    from gt_tools.config import ObjectConfig
 
-    out = run_object(session, reference, picks, _load_config(ObjectConfig, config, session), progress=_gt_bar("depth"))
+    out = run_object(session, reference, picks, _load_config("object", config, session), progress=_gt_bar("depth"))
     typer.echo(f"gt/object.json: {out['method']}, fitness {out['fitness']:.3f}, inlier RMSE "
                f"{out['inlier_rmse_m'] * 1000:.2f} mm, {out['time_s']:.1f} s")
     if out["suspect"]:
@@ -466,7 +465,6 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
     _wait_for_lock(wait)
     from core.errors import ToolkitError
     from gt_tools import run_part
-    from gt_tools.config import PartConfig
 
     if web:
         if any(v is not None for v in (gapartnet_annotation, mesh, picks, extract, hints, config)):
@@ -487,7 +485,7 @@ def gt_part(session: Path = typer.Argument(..., help="session folder"),
     if picks is not None and mesh is None:
         raise ToolkitError("--picks goes with --mesh (object picks go to `gt object --picks`)")
     out = run_part(session, name, cls, gapartnet_annotation, link, mesh, picks, extract, hints,
-                   _load_config(PartConfig, config))
+                   _load_config("part", config))
     size_mm = ", ".join(f"{v * 1000:.1f}" for v in out["size_m"])
     typer.echo(f"gt/parts/{name}.json: {out['class']} by {out['method']}, box {size_mm} mm")
     for r in out.get("reasons", []):
@@ -506,9 +504,8 @@ def gt_labels(session: Path = typer.Argument(..., help="session folder with gt/o
     """
     _wait_for_lock(wait)
     from gt_tools import run_labels
-    from gt_tools.config import LabelConfig
 
-    out = run_labels(session, _load_config(LabelConfig, config, session), progress=_gt_bar("labels"))
+    out = run_labels(session, _load_config("labels", config, session), progress=_gt_bar("labels"))
     for name, s in out["parts"].items():
         res, rot95, t95 = s["median_depth_residual_mm"], s.get("median_rot_bound95_deg"), s.get("median_trans_bound95_mm")
         bound = "unknown (recon or gt object predate it)" if rot95 is None else f"{rot95:.2f} deg / {t95:.1f} mm"
@@ -833,23 +830,11 @@ def eval_cmd(session: Path = typer.Argument(..., help="Session folder with gt/la
     _wait_for_lock(wait)
     import eval as evaluation
 
-    cfg = _load_config(evaluation.EvalConfig, config)
+    cfg = _load_config("eval", config)
     scores = evaluation.run(session, cfg, checkpoint=checkpoint, predictions=predictions or (), model=model,
                             out_dir=out, refine_config=refine_config, progress=_tqdm_progress)
     _print_scores(scores)
     typer.echo(f"report: {(out or session / 'eval') / 'report.html'}")
-
-
-def _stage_config(name: str, path: Optional[Path], scene: Optional[str] = None, default_scene: Optional[str] = None):
-    """Resolved settings of one stage from an optional JSON file; for a stage with scene profiles
-    ``scene`` overrides the file's, ``default_scene`` applies when neither names one."""
-    from core.config import load_config
-    from pipeline.run import stage_config_class
-
-    cls = stage_config_class(name)
-    if getattr(cls, "PROFILES", None):
-        return load_config(cls, path, profile_default=default_scene, scene=scene)
-    return load_config(cls, path)
 
 
 def _print_stage_table(stages: list) -> None:
@@ -881,13 +866,12 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder (captured)"
     """
     _wait_for_lock(wait)
     from pipeline import run as pipeline
+    from pipeline.settings import stage_settings_from_files
 
     specs = [pipeline.parse_part(p, session) for p in part]
     files = {"recon": recon_config, "object": object_config, "part": part_config, "labels": labels_config,
              "eval": eval_config}
-    configs = {"recon": _stage_config("recon", recon_config, scene)}
-    configs.update({name: _stage_config(name, path, scene, configs["recon"].scene)  # the gt stages follow recon's
-                    for name, path in files.items() if name != "recon"})
+    configs = stage_settings_from_files(files, scene=scene)
     stages = pipeline.run(session, reference, specs, picks=picks, checkpoint=checkpoint, configs=configs, force=force,
                           progress=_tqdm_progress, on_start=lambda name: typer.echo(f"-> {name}"))
     _print_stage_table(stages)

@@ -122,15 +122,19 @@ def _check_tuple(v, default, markers) -> tuple:
     return v
 
 
+def read_config_file(path: Path) -> dict:
+    """The JSON object of setting -> value at ``path`` (unchecked: see ``checked_config``)."""
+    values = read_json(path, "config file")
+    if not isinstance(values, dict):
+        raise ToolkitError(f"{path}: a config file must hold a JSON object of setting -> value")
+    return values
+
+
 def load_config(cls, path: Path | None = None, profile_default: str | None = None, **overrides):
     """Defaults of ``cls`` updated by the JSON object at ``path`` and then by ``overrides``.
     Every value is checked (see the module docstring); the first problem is a ToolkitError.
     ``profile_default``: the profile (``with_profile``) to use when neither names one."""
-    values = {}
-    if path is not None:
-        values = read_json(path, "config file")
-        if not isinstance(values, dict):
-            raise ToolkitError(f"{path}: a config file must hold a JSON object of setting -> value")
+    values = read_config_file(path) if path is not None else {}
     values.update({k: v for k, v in overrides.items() if v is not None})
     if profile_default is not None and getattr(cls, "PROFILES", None):
         values.setdefault(cls.PROFILE_FIELD, profile_default)

@@ -25,10 +25,10 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from core.config import checked_config
 from core.errors import ToolkitError
 
-from .run import PART_KEYS, STAGE_CONFIGS, PartSpec, parse_part, parts_from_annotation, stage_config_class
+from .run import PART_KEYS, PartSpec, parse_part, parts_from_annotation
+from .settings import STAGE_CONFIGS, stage_settings
 
 ENTRY_KEYS = ("session", "name", "reference", "parts", "picks", "checkpoint", "predictions", "config")
 PATH_PART_KEYS = tuple(k for k in PART_KEYS if k != "link")
@@ -48,19 +48,14 @@ class BatchItem:
 
 
 def _configs(values, where: str) -> dict:
-    """{stage: settings object} from {stage: {setting: value}}, each value checked."""
+    """{stage: settings object} from {stage: {setting: value}}, each value checked; the gt stages follow
+    recon's scene (pipeline.settings), and so do the stages left out (`build_stages` fills them in)."""
     if not isinstance(values, dict) or set(values) - set(STAGE_CONFIGS):
         raise ToolkitError(f"{where}: config must map stages ({', '.join(STAGE_CONFIGS)}) to settings, got {values!r}")
-    out = {}
-    scene = (values.get("recon") or {}).get("scene") if isinstance(values.get("recon"), dict) else None
     for stage, v in values.items():
         if not isinstance(v, dict):
             raise ToolkitError(f"{where} [config.{stage}]: must be an object of setting -> value")
-        cls = stage_config_class(stage)
-        if scene is not None and getattr(cls, "PROFILES", None):
-            v = {"scene": scene, **v}  # the gt stages follow recon's scene profile unless they name one
-        out[stage] = checked_config(cls, v, f"{where} [config.{stage}]")
-    return out  # stages left out follow recon's scene profile too (pipeline.run.stages)
+    return stage_settings(values, {st: f"{where} [config.{st}]" for st in values}, stages=tuple(values))
 
 
 def _part_in_session(spec: str, session: Path) -> str:

@@ -9,29 +9,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.config import checked_config, config_dict
+from core.config import config_dict
 from core.errors import ToolkitError
 from core.gapart import get_class
 from core.lock import session_lock
 from core.formats import Session
 
+from .settings import STAGE_CONFIGS, stage_settings
 from .stamps import Stage, code_digest, json_digest, portable, run_stages
 
 PART_KEYS = ("annotation", "link", "mesh", "picks", "extract")
 GROUPS = ("recon", "gt", "eval")  # the chain's three steps: recon; gt object, parts and labels; eval
-STAGE_CONFIGS = ("recon", "object", "part", "labels", "eval")  # the stages with a settings object
-
-
-def stage_config_class(stage: str):
-    """The settings class of ``stage`` (one of STAGE_CONFIGS)."""
-    if stage == "recon":
-        from recon.config import ReconConfig
-        return ReconConfig
-    if stage == "eval":
-        from eval import EvalConfig
-        return EvalConfig
-    from gt_tools import config as g
-    return {"object": g.ObjectConfig, "part": g.PartConfig, "labels": g.LabelConfig}[stage]
 
 
 @dataclass(frozen=True)
@@ -122,10 +110,10 @@ def build_stages(session_dir: Path, reference: Path, parts: list[PartSpec], pick
 
     root = Path(session_dir)
     s = Session.load(root)
-    cfg = {**{st: stage_config_class(st)() for st in STAGE_CONFIGS}, **(configs or {})}
-    for st in set(STAGE_CONFIGS) - set(configs or {}):  # a stage without settings follows recon's scene profile
-        if getattr(stage_config_class(st), "PROFILES", None):
-            cfg[st] = checked_config(stage_config_class(st), {"scene": cfg["recon"].scene}, f"{st} settings")
+    configs = configs or {}
+    missing = tuple(st for st in STAGE_CONFIGS if st not in configs)  # defaults, following recon's scene
+    cfg = {**stage_settings({}, recon_scene=configs["recon"].scene if "recon" in configs else None,
+                            stages=missing), **configs}
     capture = [s.json_path] + [root / f[k] for f in s.frames for k in ("color", "depth")]
     capture_digest = json_digest({k: s.data.get(k) for k in ("depth_camera", "color_camera", "T_kc", "frames")})
     recon_out = [root / "recon" / "trajectory.json", root / "recon" / "mesh.ply"]

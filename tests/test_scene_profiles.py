@@ -18,8 +18,9 @@ from core.formats import Session, recon_scene
 from core.io import write_json_atomic
 from core.se3 import transform_points
 from gt_tools import localize
-from gt_tools.config import LabelConfig, ObjectConfig
+from gt_tools.config import ObjectConfig
 from pipeline.manifest import _configs
+from pipeline.settings import stage_settings
 from recon.config import SCENE_PROFILES, ReconConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -60,17 +61,31 @@ def test_gt_stages_follow_recon_scene(tmp_path):
     make_session(root, frames=2, in_situ=True)
     s = Session.load(root)
     assert recon_scene(s) == "in-situ"
-    assert cli._load_config(ObjectConfig, None, root).scene == "in-situ"
-    assert cli._load_config(ObjectConfig, None, root).max_height_m == 2.5
-    assert cli._load_config(LabelConfig, None, root).residual_flag_mm == 8.0
+    assert cli._load_config("object", None, root).scene == "in-situ"
+    assert cli._load_config("object", None, root).max_height_m == 2.5
+    assert cli._load_config("labels", None, root).residual_flag_mm == 8.0
     f = tmp_path / "o.json"
     f.write_text(json.dumps({"scene": "tabletop"}))
-    assert cli._load_config(ObjectConfig, f, root).max_height_m == 0.35
+    assert cli._load_config("object", f, root).max_height_m == 0.35
     old = tmp_path / "old"
     make_session(old, frames=2)
-    assert recon_scene(Session.load(old)) == "tabletop" and cli._load_config(ObjectConfig, None, old).scene == "tabletop"
+    assert recon_scene(Session.load(old)) == "tabletop" and cli._load_config("object", None, old).scene == "tabletop"
     got = _configs({"recon": {"scene": "in-situ"}, "object": {"seed": 3}, "labels": {"scene": "tabletop"}}, "m.yaml")
     assert got["object"].scene == "in-situ" and got["object"].seed == 3 and got["labels"].scene == "tabletop"
+
+
+def test_stage_settings_scene_rule():
+    """The one rule every caller uses: --scene sets every profiled stage over its values; otherwise the
+    gt stages take recon's scene (its values', else the scene recon ran with), unless they name one."""
+    forced = stage_settings({"object": {"scene": "tabletop"}, "labels": {}}, scene="in-situ")
+    assert (forced["recon"].scene, forced["object"].scene, forced["labels"].scene) == ("in-situ",) * 3
+    assert forced["object"].max_height_m == 2.5  # the profile's value, not tabletop's 0.35
+    ran = stage_settings({"labels": {"scene": "tabletop"}}, recon_scene="in-situ", stages=("object", "labels"))
+    assert set(ran) == {"object", "labels"} and ran["object"].scene == "in-situ" and ran["labels"].scene == "tabletop"
+    own = stage_settings({"recon": {"scene": "tabletop"}}, recon_scene="in-situ")
+    assert own["recon"].scene == own["object"].scene == "tabletop"  # recon's values win over what it ran with
+    with pytest.raises(ToolkitError, match=r"o\.json \[scene\]"):
+        stage_settings({"object": {"scene": "garden"}}, {"object": "o.json"}, stages=("object",))
 
 
 def test_remove_walls_keeps_the_object():
