@@ -305,15 +305,23 @@ def check_pick_geometry(pts: np.ndarray, min_spread_m: float, what: str) -> None
                            f"their line, need {min_spread_m * 1000:.0f} mm); pick points not on one line")
 
 
+def picks_pose(ref_pts_o: np.ndarray, scene_pts_w: np.ndarray, min_spread_m: float, what: str = "picks",
+               sides: tuple[str, str] = ("reference side", "scene side")) -> np.ndarray:
+    """``T_wo`` (4, 4) from picked (N, 3) pairs, reference (o) and scene (w), metres: Kabsch (SVD, no
+    scale, no reflection) after checking each side is usable (``check_pick_geometry``; an error names
+    ``what`` and the side)."""
+    check_pick_geometry(ref_pts_o, min_spread_m, f"{what} ({sides[0]})")
+    check_pick_geometry(scene_pts_w, min_spread_m, f"{what} ({sides[1]})")
+    return kabsch(ref_pts_o, scene_pts_w)
+
+
 def register_from_picks(ref_pts_o: np.ndarray, scene_pts_w: np.ndarray, obs_pts_w: np.ndarray | None,
                         ref: RefPoints, dist: SurfaceDistance, cfg, frame_weighted: bool = False) -> RegistrationResult:
     """Kabsch (SVD, no scale, no reflection) on the picked pairs, then multi-stage point-to-plane ICP
     of the observed object points (if given) onto the reference. ``frame_weighted``: ``obs_pts_w`` are
     every frame's points (localize.frame_weighted_points), used without downsampling so that each
     frame's view counts."""
-    check_pick_geometry(ref_pts_o, cfg.pick_min_spread_m, "picks (reference side)")
-    check_pick_geometry(scene_pts_w, cfg.pick_min_spread_m, "picks (scene side)")
-    T_wo0 = kabsch(ref_pts_o, scene_pts_w)
+    T_wo0 = picks_pose(ref_pts_o, scene_pts_w, cfg.pick_min_spread_m)
     pick_res = np.linalg.norm(transform_points(T_wo0, ref_pts_o) - scene_pts_w, axis=1)
     reasons = []
     if pick_res.max() > cfg.pick_max_residual_m:

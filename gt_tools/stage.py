@@ -48,9 +48,8 @@ def run_object(session_dir, reference: Path, picks_path: Path | None = None, cfg
     if pairs is not None:
         ref_o, scene_w = P.resolve_world(pairs, picks_path, cam, traj, lambda k: s.read_depth_m(pos[k]))
     if pairs is not None and cfg.picks_crop_m is not None:  # in-situ: the picks find the object, no support plane
-        register.check_pick_geometry(ref_o, cfg.pick_min_spread_m, "picks (reference side)")
-        register.check_pick_geometry(scene_w, cfg.pick_min_spread_m, "picks (scene side)")
-        near = localize.near_reference(union, transform_points(register.kabsch(ref_o, scene_w), ref.pts), cfg.picks_crop_m)
+        T_wo0 = register.picks_pose(ref_o, scene_w, cfg.pick_min_spread_m)
+        near = localize.near_reference(union, transform_points(T_wo0, ref.pts), cfg.picks_crop_m)
         loc = localize.Localisation(None, near, union)
     else:
         loc = localize.localise(union, -T_all[:, :3, 1].mean(0), T_all[:, :3, 3], cfg)
@@ -100,9 +99,8 @@ def align_part_mesh(part_mesh, ref_mesh, pairs, picks_path, cfg: PartConfig):
     icp = dict(voxels_m=cfg.icp_voxels_m, max_dist_m=cfg.icp_max_dist_m, iterations=cfg.icp_iterations)
     if pairs is not None:
         src, dst = P.resolve_object(pairs, picks_path)
-        register.check_pick_geometry(src, cfg.pick_min_spread_m, "part picks (part side)")
-        register.check_pick_geometry(dst, cfg.pick_min_spread_m, "part picks (object side)")
-        starts = [("picks_svd+icp", register.kabsch(src, dst))]
+        starts = [("picks_svd+icp", register.picks_pose(src, dst, cfg.pick_min_spread_m, "part picks",
+                                                        ("part side", "object side")))]
     else:
         voxel = max(0.005, float(np.linalg.norm(np.ptp(obs, 0))) / 15)
         starts = [("identity+icp", np.eye(4)),

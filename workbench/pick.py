@@ -161,9 +161,7 @@ def solve_picks(pairs, obs_w, ref, dist, cfg, scan_pts_w=None, observation: str 
     ref_o = np.array([r for _, r in pairs], np.float64)
     try:
         if obs_w is None and scan_pts_w is not None:
-            register.check_pick_geometry(ref_o, cfg.pick_min_spread_m, "picks (reference side)")
-            register.check_pick_geometry(scene_w, cfg.pick_min_spread_m, "picks (scene side)")
-            T0 = kabsch(ref_o, scene_w)
+            T0 = register.picks_pose(ref_o, scene_w, cfg.pick_min_spread_m)
             near = dist(transform_points(inv_T(T0), scan_pts_w)) <= cfg.icp_max_dist_m[min(1, len(cfg.icp_max_dist_m) - 1)]
             obs_w = scan_pts_w[near]
         r = register.register_from_picks(ref_o, scene_w, obs_w, ref, dist, cfg, False)
