@@ -3,7 +3,6 @@ checked against its own truth, determinism, interruption and the CLI."""
 import json
 
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 from typer.testing import CliRunner
@@ -16,21 +15,11 @@ from synth.scenes import SCENE_NAMES
 from core.gapart import CLASS_NAMES
 from core.se3 import inv_T, is_rigid, transform_points
 from core.formats import Session
+from mesh_distance import dist_to, scene_of
 
 SMALL = SynthConfig(resolution_scale=0.25)  # 256x192 depth, 320x180 colour: a few frames in seconds
 SEEDS = range(8)
 MOUNTED = ("line_fixed_handle", "round_fixed_handle", "slider_button", "hinge_knob", "hinge_handle")
-
-
-def host_scene(mesh: trimesh.Trimesh):
-    """Open3D scene of ``mesh`` for point-to-surface distances."""
-    sc = o3d.t.geometry.RaycastingScene()
-    sc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    return sc
-
-
-def dist_to(sc, pts) -> np.ndarray:
-    return sc.compute_distance(o3d.core.Tensor(np.asarray(pts, np.float32).reshape(-1, 3))).numpy()
 
 
 def without_part(scene, k) -> trimesh.Trimesh:
@@ -100,7 +89,7 @@ def test_mounted_parts_sit_on_their_surface_and_face_out(scenes):
         for k, p in enumerate(sc.parts):
             if p.cls not in MOUNTED:
                 continue
-            host = host_scene(without_part(sc, k))
+            host = scene_of(without_part(sc, k))
             sx, sy, sz = p.size_m
             if p.cls == "hinge_handle":  # a bail is mounted at its two pivots, the bar's ends
                 mount = [[-sx / 2, 0, -sz / 2], [sx / 2, 0, -sz / 2]]
@@ -131,7 +120,7 @@ def test_hinged_parts_hinge_at_minus_y_and_close_onto_the_body(scenes):
             T_closed = M @ p.T_op
             np.testing.assert_allclose(T_closed[:3, 2], closed_normal, atol=1e-9)
             m = sc.object_mesh
-            body = host_scene(trimesh.Trimesh(m.vertices, m.faces[sc.face_part < 0], process=False))
+            body = scene_of(trimesh.Trimesh(m.vertices, m.faces[sc.face_part < 0], process=False))
             sx, sy, sz = p.size_m
             # near the corners (4 mm in): over the box's walls (>= 12 mm thick) or the laptop's base
             inner = [[a * (sx / 2 - 0.004), b * (sy / 2 - 0.004), -sz / 2] for a in (-1, 1) for b in (-1, 1)]
@@ -272,7 +261,7 @@ def test_depth_agrees_with_the_true_geometry(capture):
     obj = trimesh.load(out / ob["mesh"], process=False)
     obj.apply_transform(np.array(ob["T_wo"]))
     table, _ = table_meshes(SMALL)
-    near = host_scene(trimesh.util.concatenate([obj, table]))
+    near = scene_of(trimesh.util.concatenate([obj, table]))
     cam = s.depth_camera
     for i in range(len(s)):
         d = s.read_depth_m(i)

@@ -6,7 +6,6 @@ import json
 
 import cv2
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 from typer.testing import CliRunner
@@ -17,19 +16,10 @@ from core.config import load_config
 from core.errors import ToolkitError
 from core.formats import Session
 from core.se3 import inv_T, is_rigid, transform_points
+from mesh_distance import dist_to, scene_of
 
 IN_SITU = SynthConfig(resolution_scale=0.25, setting="in-situ")  # 256x192 depth: 6 frames in ~2 s
 FRAMES, SEED = 6, 3
-
-
-def mesh_scene(mesh: trimesh.Trimesh):
-    sc = o3d.t.geometry.RaycastingScene()
-    sc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    return sc
-
-
-def dist_to(sc, pts) -> np.ndarray:
-    return sc.compute_distance(o3d.core.Tensor(np.asarray(pts, np.float32).reshape(-1, 3))).numpy()
 
 
 def part_ids(root, i) -> np.ndarray:
@@ -109,7 +99,7 @@ def test_floor_and_wall_are_seen_and_there_is_no_table(capture):
     ob = s.ground_truth["objects"][0]
     obj = trimesh.load(out / ob["mesh"], process=False)
     obj.apply_transform(np.array(ob["T_wo"]))
-    near_obj = mesh_scene(obj)
+    near_obj = scene_of(obj)
     # 3 cm: noise at up to 3.5 m is <= 6 mm (x4 oblique at worst), flying pixels at depth edges lie
     # between surfaces and are the few unexplained ones; a table top would be a whole plane far off
     tol = 0.03
@@ -140,11 +130,11 @@ def test_object_depth_matches_the_scaled_reference_at_the_true_poses(capture):
     ob = s.ground_truth["objects"][0]
     T_wo = np.array(ob["T_wo"])
     ref = trimesh.load(out / ob["mesh"], process=False)
-    near = mesh_scene(ref)
+    near = scene_of(ref)
     unscaled = ref.copy()
     unscaled.apply_scale(1 / s.data["synthetic"]["object_scale"])
-    near_unscaled = mesh_scene(unscaled)
-    parts = {k: (mesh_scene(trimesh.load(out / "reference" / "parts" / f"{p['name']}.ply", process=False)),
+    near_unscaled = scene_of(unscaled)
+    parts = {k: (scene_of(trimesh.load(out / "reference" / "parts" / f"{p['name']}.ply", process=False)),
                  np.array(p["T_op"])) for k, p in enumerate(ob["parts"])}
     cam = s.depth_camera
     checked_parts = set()
