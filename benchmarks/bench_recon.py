@@ -572,13 +572,15 @@ def main() -> None:
     ap.add_argument("--sections", default="scans,long,insitu",
                     help="comma-separated: scans (the 120-frame scans and the tote: results/recon.md), "
                          "long (1000-frame and lost-tracking sessions: results/recon_long.md), "
-                         "insitu (no table, with the baselines: results/recon_insitu.md)")
+                         "insitu (no table, with the baselines: results/recon_insitu.md), "
+                         "insitu-tune (how the in-situ profile was chosen, on its development sessions: "
+                         "results/recon_insitu_tune.md; not in the default)")
     ap.add_argument("--real-insitu", type=Path, default=None,
                     help="a session of a real in-situ sequence with reference poses for section insitu (e.g. "
                          "7-Scenes redkitchen imported with `capture import tsdf-fusion`: docs/recon.md)")
     a = ap.parse_args()
     sections = set(a.sections.split(","))
-    known = {"scans", "long", "insitu"}
+    known = {"scans", "long", "insitu", "insitu-tune"}
     if not sections <= known:
         ap.error(f"--sections: unknown {', '.join(sorted(sections - known))}; choose from {', '.join(sorted(known))}")
     if a.rerender:
@@ -592,6 +594,11 @@ def main() -> None:
         write_result("recon", "Reconstruction: trajectory error, speed, memory, mesh accuracy", body, d)
         return
     a.cache.mkdir(parents=True, exist_ok=True)
+    if "insitu-tune" in sections:
+        from benchmarks.recon_tuning import run_tuning
+
+        md, data = run_tuning(a.cache, synth_long)
+        write_result("recon_insitu_tune", "Reconstruction in situ: how the profile's tracking settings were chosen", md, data)
     if "insitu" in sections:
         run_insitu(a.cache, a.real_insitu)
     if "long" in sections:

@@ -83,3 +83,15 @@ def test_settings_come_from_the_data(arc, results):
 def test_run_baselines_rejects_unknown_methods(arc):
     with pytest.raises(ValueError, match="unknown baseline"):
         rb.run_baselines(arc, which=("orb_slam",))
+
+
+def test_similarity_scale_of_a_shrunk_trajectory():
+    """The in-situ tuning's scale figure (benchmarks/recon_tuning.py): a trajectory 3 % short, rotated
+    and moved, has scale 0.97 relative to the truth (exact up to float rounding)."""
+    from scipy.spatial.transform import Rotation
+
+    from benchmarks.recon_tuning import similarity_scale
+
+    true = np.random.default_rng(0).normal(size=(50, 3))
+    tracked = 0.97 * true @ Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix().T + [1.0, 2.0, 3.0]
+    assert similarity_scale(true, tracked) == pytest.approx(0.97, abs=1e-9)
