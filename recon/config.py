@@ -18,6 +18,7 @@ SCENE_PROFILES: dict[str, dict] = {
         "icp_max_dist_m": (0.09, 0.045), "tukey_k_m": 0.06, "tukey_k_fine_m": 0.015,
         "max_inlier_rmse_m": 0.06, "max_step_m": 0.3,
         "keyframe_step_m": 0.3, "loop_max_dist_m": 0.8,
+        "loop_min_gap": 3, "loop_min_fitness": 0.3,  # 10 keyframes are ~3 m; a room revisit overlaps 0.35-0.45
         "refine_max_dist_m": 0.03, "refine_model_voxel_m": 0.018, "refine_table_voxel_m": 0.06,
         "pose_check_residual_floor_m": 0.003, "pose_check_prior_floor_m": 0.0015,
         "voxel_size_m": 0.012,

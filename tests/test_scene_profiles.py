@@ -34,7 +34,8 @@ def test_profile_then_file_then_command_line(tmp_path):
     assert tab.scene == "tabletop" and tab.depth_max_m == 1.2 and tab.plane_removal  # the paper's values
     for k, v in SCENE_PROFILES["in-situ"].items():
         assert getattr(situ, k) == v, k
-    assert situ.loop_min_gap == tab.loop_min_gap  # a field the profile leaves alone keeps its default
+    assert "loop_max_angle_deg" not in SCENE_PROFILES["in-situ"]
+    assert situ.loop_max_angle_deg == tab.loop_max_angle_deg  # a field the profile leaves alone keeps its default
     f = tmp_path / "c.json"
     f.write_text(json.dumps({"scene": "in-situ", "depth_max_m": 2.5}))
     c = load_config(ReconConfig, f)
