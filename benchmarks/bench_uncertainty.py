@@ -4,16 +4,19 @@ For every session (capture synth -> recon -> gt object with and without picks ->
 every labelled (part, frame) with the part visible, this records the label's true error vector
 (core.uncertainty.pose_error of the label against inv(T_wc) T_wo T_op of the truth) and the three
 links' raw covariances carried into the label (T_wc from recon's pose check, T_wo from the object
-registration, T_op from the part definition). Part boxes fitted from part meshes give T_op's own
+registration, T_op from the part definition) and the error the frame's own depth measures
+(gt_tools.labels.depth_fit, carried to the label; its outer product plus its own covariance is a
+fourth share). Part boxes fitted from part meshes give T_op's own
 errors and covariances.
 
-The calibrated model's parameters (LabelConfig.uncertainty_scales / _floor / _inflation, docs/
+The calibrated model's parameters (LabelConfig.uncertainty_scales / _floor / _inflation /
+_depth_scale, docs/
 uncertainty.md) are fitted on the calibration seeds only (shape by maximum likelihood, inflation
 split-conformal at 95 %); the coverage table (share of labels whose true error lies inside the
 predicted 68 % / 95 % ellipsoids, per class and overall) and the calibration curve are reported on
 the other seeds, with and without picks.
 
-    .venv/bin/python benchmarks/bench_uncertainty.py                  # fit on 7404,7505,7606; report on 7101,7202
+    .venv/bin/python benchmarks/bench_uncertainty.py                  # fit on 7404,7505,7606; report on 7101,7202,7909
     .venv/bin/python benchmarks/bench_uncertainty.py --reuse          # from the kept per-session records
 
 Sessions are kept in --work (bench_gt's layout, shared with it) and reused.
@@ -37,14 +40,16 @@ from core.io import write_json_atomic
 from core.se3 import inv_T
 
 CALIB_SEEDS = (7404, 7505, 7606)  # the model is fitted here ...
-REPORT_SEEDS = (7101, 7202)  # ... and the coverage is reported here
+REPORT_SEEDS = (7101, 7202, 7909)  # ... and the coverage is reported here
+FRESH_SEEDS = (7909,)  # added with the depth term: no fit or design choice saw it before its one report
 LABEL_STRIDE = 3
 MIN_VISIBLE_PX = 50
 QUANTILES = (0.1, 0.25, 0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
 
 
 def collect_labels(root: Path, gt: dict) -> list[dict]:
-    """Per visible (part, frame): class, true error (6,), the links' raw covariances in the label (3, 6, 6)."""
+    """Per visible (part, frame): class, true error (6,), the links' raw shares in the label (4, 6, 6):
+    T_wc, T_wo, T_op, and the depth's (zero where the frame had no depth fit)."""
     from core.formats import Session, load_object, load_parts, load_pose_covariances, load_trajectory
 
     s = Session.load(root)
@@ -66,9 +71,12 @@ def collect_labels(root: Path, gt: dict) -> list[dict]:
                 continue
             T_true = inv_T(T_wc_true[i]) @ np.asarray(truth["T_wo"]) @ np.asarray(p["T_op"])
             _, links = U.label_covariance(traj[i], S_wc[i], T_wo, np.asarray(S_wo), T_op, np.asarray(S_op))
+            u = f.get("uncertainty") or {}
+            d = np.zeros((6, 6)) if u.get("depth_error") is None else (
+                np.outer(u["depth_error"], u["depth_error"]) + np.asarray(u["depth_error_cov"]))
             out.append({"class": p["class"], "part": p["name"], "index": i, "object_suspect": bool(lab.get("object_suspect")),
                         "error": U.pose_error(np.asarray(f["T_cp"]), T_true).tolist(),
-                        "links": [links[k].tolist() for k in ("T_wc", "T_wo", "T_op")]})
+                        "links": [links[k].tolist() for k in ("T_wc", "T_wo", "T_op")] + [d.tolist()]})
     return out
 
 
@@ -123,12 +131,13 @@ def _arrays(labels: list[dict]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def covariances(links: np.ndarray, model: dict) -> np.ndarray:
-    """(N, 6, 6) label covariances from (N, 3, 6, 6) raw link shares under the shipped model
-    (gt_tools.uncertainty.calibrated_covariance; ``model``: scales, floor (deg, mm), inflation)."""
+    """(N, 6, 6) label covariances from (N, 4, 6, 6) raw shares under the shipped model
+    (gt_tools.uncertainty.calibrated_covariance; ``model``: scales, floor (deg, mm), inflation,
+    depth_scale)."""
     from gt_tools.uncertainty import calibrated_covariance
 
-    shares = {"T_wc": links[:, 0], "T_wo": links[:, 1], "T_op": links[:, 2]}  # (N, 6, 6) each: it broadcasts
-    return calibrated_covariance(shares, model["scales"], model["floor"], model["inflation"])[0]
+    shares = {"T_wc": links[:, 0], "T_wo": links[:, 1], "T_op": links[:, 2], "depth": links[:, 3]}  # (N, 6, 6) each
+    return calibrated_covariance(shares, model["scales"], model["floor"], model["inflation"], model["depth_scale"])[0]
 
 
 def block_d2(e: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +149,8 @@ def block_d2(e: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def fit_model(labels: list[dict]) -> dict:
     """The calibrated model, in two steps on the calibration labels:
     1. its shape by maximum likelihood (errors as independent zero-mean Gaussians): the sd factors
-       of T_wc and T_wo and the floor's rotation and translation sd (T_op's factor stays 1: the
-       annotation parts here are exact, so the labels cannot tell it);
+       of T_wc and T_wo and of the depth's share, and the floor's rotation and translation sd (T_op's
+       factor stays 1: the annotation parts here are exact, so the labels cannot tell it);
     2. the inflation of each block so that 95 % of the calibration labels lie inside their 95 %
        ellipsoid (split-conformal: the errors are correlated within a session and heavier-tailed
        than a Gaussian, so the likelihood fit alone covers less)."""
@@ -149,13 +158,14 @@ def fit_model(labels: list[dict]) -> dict:
 
     def shape(log_p):
         p = np.exp(log_p)
-        return {"scales": (p[0], p[1], 1.0), "floor": (np.degrees(p[2]), 1000 * p[3]), "inflation": (1.0, 1.0)}
+        return {"scales": (p[0], p[1], 1.0), "floor": (np.degrees(p[2]), 1000 * p[3]), "inflation": (1.0, 1.0),
+                "depth_scale": p[4]}
 
     def nll(log_p):
         S = covariances(links, shape(log_p))
         return float(np.sum(np.linalg.slogdet(S)[1] + np.einsum("ni,nij,nj->n", e, np.linalg.inv(S), e)))
 
-    res = minimize(nll, np.log([1.0, 1.0, 1e-3, 1e-3]), method="Nelder-Mead",
+    res = minimize(nll, np.log([1.0, 1.0, 1e-3, 1e-3, 1.0]), method="Nelder-Mead",
                    options={"xatol": 1e-4, "fatol": 1e-4, "maxiter": 4000})
     model = shape(res.x)
     d_rot, d_t = block_d2(e, covariances(links, model))
@@ -196,21 +206,24 @@ def _good(labels: list[dict]) -> list[dict]:
 def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
     model = fit_model(_good([x for r in calib for mode in ("auto", "picks") for x in r[mode]]))
     k_wc, k_wo, _ = model["scales"]
+    k_d = model["depth_scale"]
     s_r, s_t = model["inflation"]
     n_suspect = sum(1 for r in test for m in ("auto", "picks") if any(x.get("object_suspect") for x in r[m]))
     lines = [f"Fitted on seeds {', '.join(map(str, CALIB_SEEDS))} ({len(calib)} sessions, with and without picks; "
              f"labels of suspect registrations left out): sd factors T_wc {k_wc:.2f}, T_wo {k_wo:.2f} (T_op: 1, "
-             f"the annotation parts are exact), floor {model['floor'][0]:.3f} deg / {model['floor'][1]:.3f} mm, "
+             f"the annotation parts are exact), the depth's measured error {k_d:.2f}, floor {model['floor'][0]:.3f} deg / {model['floor'][1]:.3f} mm, "
              f"inflation rotation {s_r:.2f} / translation {s_t:.2f}; shipped as `LabelConfig.uncertainty_*`. "
-             f"Reported on seeds {', '.join(map(str, REPORT_SEEDS))} ({len(test)} sessions), which the fit never saw. "
+             f"Reported on seeds {', '.join(map(str, REPORT_SEEDS))} ({len(test)} sessions), which the fit never saw (see the history below). "
              "Coverage: the share of (part, frame) labels whose true rotation (translation) error lies inside the "
              "predicted 68 % / 95 % ellipsoid of its 3x3 block. Target at 95 %: 90-98 %. Median predicted: the "
              "median over labels of each label's predicted median error size. "
              f"Registrations the tool itself calls suspect ({n_suspect} of the reported runs) are left out: their "
              "labels are flagged anyway, and no error bar covers a wrong registration. History, for honesty: a first "
              "fit on seeds 7404 and 7505 alone covered 89 % (rotation) / 87 % (translation) of these reported "
-             "labels at 95 %; seed 7606 was then added to the calibration set, so the reported seeds were seen "
-             "once before this fit.\n"]
+             "labels at 95 %; seed 7606 was then added to the calibration set, so seeds 7101 and 7202 were seen "
+             "once before that fit, and that model (without the depth term) covered 92 % / 86 % of them; seed "
+             f"{', '.join(map(str, FRESH_SEEDS))} was added with the depth term and is reported once, never seen "
+             "before.\n"]
     data = {"model": model, "calibration_seeds": CALIB_SEEDS, "report_seeds": REPORT_SEEDS, "modes": {}}
     for mode, title in (("picks", "With picks"), ("auto", "Without picks (automatic registration)")):
         labels = _good([x for r in test for x in r[mode]])
@@ -243,6 +256,14 @@ def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
         if lab:
             c = coverage(lab, model)
             by_session.append(f"{r['scene']} {r['seed']} {100 * c['rot_0.95']:.0f} / {100 * c['trans_0.95']:.0f} %")
+    for mode in ("picks", "auto"):
+        fresh = _good([x for r in test if r["seed"] in FRESH_SEEDS for x in r[mode]])
+        if fresh:
+            c = coverage(fresh, model)
+            data["modes"][mode]["fresh"] = c
+            lines.append(f"Seed {', '.join(map(str, FRESH_SEEDS))} alone ({mode}, {c['n']} labels): inside the 95 % "
+                         f"ellipsoid rotation {100 * c['rot_0.95']:.0f} %, translation {100 * c['trans_0.95']:.0f} %.")
+    lines.append("")
     lines.append("Per reported session, with picks, inside the 95 % ellipsoid (rotation / translation): "
                  + "; ".join(by_session) + ". The errors are shared within a session, so a session is mostly in or out.")
     pm = [p for r in test for p in r["part_mesh"]]

@@ -121,11 +121,19 @@ def covariance_from_hessian(H_x: np.ndarray, sigma2: float, centre: np.ndarray, 
     ``cov(x) = sigma2 H_x^-1``. A singular direction gets the pseudo-inverse's zero: give ``H_x``
     its prior first (``H_x + w I``) where the estimator used one."""
     cov_x = sigma2 * np.linalg.pinv(H_x, rcond=1e-12, hermitian=True)
+    M = parameter_map(centre, L, t_ab)
+    return M @ cov_x @ M.T
+
+
+def parameter_map(centre: np.ndarray, L: float, t_ab: np.ndarray) -> np.ndarray:
+    """(6, 6) ``M``: a small update ``x = [L omega, t_c]`` (rotate by ``omega`` about ``centre`` (3,),
+    then translate by ``t_c``, frame ``a``) as the error ``e = M x`` of a pose with translation
+    ``t_ab`` (3,) in this module's convention."""
     M = np.zeros((6, 6))
     M[:3, :3] = np.eye(3) / L                       # theta = omega
     M[3:, :3] = -skew(np.asarray(t_ab) - centre) / L  # rho = t_c + omega x (t - c)
     M[3:, 3:] = np.eye(3)
-    return M @ cov_x @ M.T
+    return M
 
 
 def point_to_plane_hessian(src_pts_t: np.ndarray, tgt_pts: np.ndarray, tgt_normals: np.ndarray,

@@ -79,6 +79,57 @@ def label_frame(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.nda
                       (n_vis / n_has) if n_has else None)
 
 
+@dataclass
+class DepthFit:
+    """What a frame's own depth says about the posed mesh: the small rigid correction ``x = [L omega,
+    t_c]`` (camera frame; rotate by ``omega`` about ``centre``, then translate by ``t_c``; ``L`` the
+    points' RMS radius, so all six are metres) that moves the rendered surface onto the measured one.
+    ``core.uncertainty.parameter_map`` turns it into a pose error."""
+    x: np.ndarray         # (6,) the correction, metres
+    centre: np.ndarray    # (3,) camera frame, m
+    L: float              # m
+    H: np.ndarray         # (6, 6) Gauss-Newton Hessian of the inlier residuals, damped as solved (x's units)
+    sigma_m: float        # robust sd of the point-to-plane residuals after the correction
+    pixels: int           # inlier pixels of the final round
+
+
+def depth_fit(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.ndarray, face_normals_c: np.ndarray,
+              camera: PinholeCamera, agree_tol_m: float, min_px: int = 500, damping: float = 1e-3,
+              rounds: int = 3) -> DepthFit | None:
+    """One robust Gauss-Newton point-to-plane step of the posed mesh (rendered, ``rend_*`` (H, W)
+    as ``Renderer.render`` gives them) onto the measured depth ``depth_m`` (H, W, metres), over the
+    pixels where both agree within ``agree_tol_m``. ``face_normals_c`` (F, 3): the mesh's unit face
+    normals in the camera frame. Each round keeps the pixels whose residual after the step lies
+    within 3 robust sd (1.4826 MAD; mixed pixels at edges, a hand in front). Directions the view does
+    not hold (a flat face seen head-on cannot tell a slide along it) are damped to no correction:
+    ``H + damping * max eigenvalue * I``. None with fewer than ``min_px`` pixels."""
+    m = (rend_face >= 0) & (depth_m > 0) & (np.abs(depth_m - rend_depth_m) <= agree_tol_m)
+    if int(m.sum()) < min_px:
+        return None
+    v, u = np.nonzero(m)
+    ray = np.c_[(u - camera.cx_px) / camera.fx_px, (v - camera.cy_px) / camera.fy_px, np.ones(len(u))]
+    p, q = ray * depth_m[m][:, None], ray * rend_depth_m[m][:, None]  # measured, rendered: z-depth
+    n = face_normals_c[rend_face[m]]
+    r = ((p - q) * n).sum(1)
+    c = q.mean(0)
+    L = float(np.sqrt(((q - c) ** 2).sum(1).mean())) or 1.0
+    J = np.hstack([np.cross(q - c, n) / L, n])
+    w = np.ones(len(r), bool)
+    for _ in range(rounds):
+        H = J[w].T @ J[w]
+        x = np.linalg.solve(H + damping * np.linalg.eigvalsh(H)[-1] * np.eye(6), J[w].T @ r[w])
+        after = r - J @ x
+        sd = 1.4826 * float(np.median(np.abs(after[w])))
+        w = np.abs(after) <= 3 * max(sd, 1e-6)
+        if int(w.sum()) < min_px:
+            return None
+    H = J[w].T @ J[w]
+    H = H + damping * np.linalg.eigvalsh(H)[-1] * np.eye(6)
+    x = np.linalg.solve(H, J[w].T @ r[w])
+    sigma = float(np.sqrt(np.mean((r[w] - J[w] @ x) ** 2)))
+    return DepthFit(x, c, L, H, sigma, int(w.sum()))
+
+
 def bbox_xywh(mask: np.ndarray) -> list[int]:
     """BOP bounding box [x, y, w, h] of a mask; [-1, -1, -1, -1] when empty (as BOP writes it)."""
     ys, xs = np.nonzero(mask)

@@ -237,6 +237,7 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
     S_wo = _covariance(obj.get("T_wo_cov"))
     verts_w = transform_points(T_wo, np.asarray(ref_mesh.vertices))
     whole = L.Renderer(verts_w, ref_mesh.faces)
+    face_normals_o = np.asarray(ref_mesh.face_normals, np.float64)
     info = []
     for k, p in enumerate(part_list, start=1):
         faces = _part_faces(p, ref_mesh, s.root, cfg)
@@ -256,6 +257,8 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
             continue
         depth = s.read_depth_m(pos[i]).astype(np.float64)
         rd, rf = whole.render(cam, T_wc)
+        fit = L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T_wc) @ T_wo)[:3, :3].T, cam, cfg.agree_tol_m,
+                          cfg.depth_fit_min_px)
         scene_camera[str(i)] = L.bop_camera_entry(cam, s.depth_scale_m, T_wc)
         scene_gt[str(i)], scene_info[str(i)] = [], []
         for it in info:
@@ -264,7 +267,7 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
             T_cp = inv_T(T_wc) @ T_wo @ T_op
             u = None if it["S_op"] is None else UG.label_uncertainty(
                 T_wc, S_wc_by_frame.get(i), T_wo, S_wo, T_op, it["S_op"], cfg.uncertainty_scales,
-                cfg.uncertainty_floor, cfg.uncertainty_inflation)
+                cfg.uncertainty_floor, cfg.uncertainty_inflation, fit, cfg.uncertainty_depth_scale)
             ad, _ = it["alone"].render(cam, T_wc)
             lab = L.label_frame(depth, rd, rf, it["faces"], ad, cfg.agree_tol_m)
             n_vis = int(lab.visible.sum())

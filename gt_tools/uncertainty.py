@@ -65,7 +65,15 @@ def extract_covariance(T_op: np.ndarray, size_m, margin_m: float, plane_sd_m: fl
     return S
 
 
-def calibrated_covariance(shares: dict, scales, floor, inflation) -> tuple[np.ndarray, dict]:
+def depth_error(fit, T_cp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The label's error as its own frame's depth measures it (``labels.depth_fit`` of the posed
+    object, camera frame): ``e`` (6,), the correction carried to the label's pose ``T_cp``
+    (core.uncertainty's convention), and that estimate's own covariance (6, 6) from its fit."""
+    M = U.parameter_map(fit.centre, fit.L, T_cp[:3, 3])
+    return M @ fit.x, fit.sigma_m ** 2 * (M @ np.linalg.inv(fit.H) @ M.T)
+
+
+def calibrated_covariance(shares: dict, scales, floor, inflation, depth_scale: float = 0.0) -> tuple[np.ndarray, dict]:
     """The label's covariance (6, 6, camera frame) under the calibrated model (docs/uncertainty.md):
 
         S_cp = B (k_wc^2 P_wc + k_wo^2 P_wo + k_op^2 P_op + F) B
@@ -74,8 +82,12 @@ def calibrated_covariance(shares: dict, scales, floor, inflation) -> tuple[np.nd
     into the label, core.uncertainty.label_covariance; or each (N, 6, 6) for N labels at once). ``scales`` = (k_wc, k_wo, k_op) the links'
     sd factors; ``floor`` = (deg, mm) the sd of an isotropic floor F in the camera frame (errors no
     link's fit sees: the reconstruction's own distortion); ``inflation`` = (s_rot, s_trans),
-    B = diag(s_rot I, s_trans I). Returns (S_cp, {each link and "floor": its share, inflated alike})."""
+    B = diag(s_rot I, s_trans I). An optional share ``"depth"`` (``e e^T + cov(e)`` of
+    ``depth_error``: what the frame's own depth says the label is off by) enters as
+    ``k_depth^2 P_depth`` with ``k_depth = depth_scale``. Returns (S_cp, {each link and "floor": its
+    share, inflated alike})."""
     k = dict(zip(("T_wc", "T_wo", "T_op"), (float(x) ** 2 for x in scales)))
+    k["depth"] = float(depth_scale) ** 2
     F = np.diag([np.radians(floor[0]) ** 2] * 3 + [(floor[1] / 1000) ** 2] * 3)
     b = np.array([inflation[0]] * 3 + [inflation[1]] * 3, np.float64)
     parts = {name: k[name] * np.asarray(P) * np.outer(b, b) for name, P in shares.items()}
@@ -84,18 +96,26 @@ def calibrated_covariance(shares: dict, scales, floor, inflation) -> tuple[np.nd
 
 
 def label_uncertainty(T_wc: np.ndarray, S_wc: np.ndarray | None, T_wo: np.ndarray, S_wo: np.ndarray | None,
-                      T_op: np.ndarray, S_op: np.ndarray, scales, floor, inflation) -> dict | None:
-    """One label's uncertainty (``calibrated_covariance`` of the links' shares). None when T_wc's or T_wo's covariance is
-    missing (files written before they were recorded): unknown, not zero. Returns {"T_cp_cov",
-    readable figures (core.uncertainty.readable), "links": per term its rotation and translation sd
-    in the label (deg, mm)}."""
+                      T_op: np.ndarray, S_op: np.ndarray, scales, floor, inflation, depth=None,
+                      depth_scale: float = 0.0) -> dict | None:
+    """One label's uncertainty (``calibrated_covariance`` of the links' shares, and of the frame's
+    own depth's disagreement when ``depth``, a ``labels.DepthFit``, is given). None when T_wc's or
+    T_wo's covariance is missing (files written before they were recorded): unknown, not zero.
+    Returns {"T_cp_cov", readable figures (core.uncertainty.readable), "links": per term its
+    rotation and translation sd in the label (deg, mm), "depth_error": the error the depth measures
+    (6,) and "depth_error_cov" its own covariance (6, 6), or None}."""
     if S_wc is None or S_wo is None:
         return None
     _, shares = U.label_covariance(T_wc, S_wc, T_wo, S_wo, T_op, S_op)
-    S, parts = calibrated_covariance(shares, scales, floor, inflation)
+    e = C = None
+    if depth is not None:
+        e, C = depth_error(depth, np.linalg.inv(T_wc) @ T_wo @ T_op)
+        shares["depth"] = np.outer(e, e) + C
+    S, parts = calibrated_covariance(shares, scales, floor, inflation, depth_scale)
     links = {k: {"rot_sd_deg": float(np.degrees(np.sqrt(max(np.trace(P[:3, :3]), 0.0)))),
                  "trans_sd_mm": float(1000 * np.sqrt(max(np.trace(P[3:, 3:]), 0.0)))} for k, P in parts.items()}
-    return {"T_cp_cov": S.tolist(), **U.readable(S), "links": links}
+    return {"T_cp_cov": S.tolist(), **U.readable(S), "links": links,
+            "depth_error": None if e is None else e.tolist(), "depth_error_cov": None if C is None else C.tolist()}
 
 
 def uncertainty_reasons(u: dict | None, max_rot_deg: float, max_trans_mm: float) -> list[str]:

@@ -167,3 +167,56 @@ def test_eval_marks_the_accuracies_the_labels_cannot_resolve():
     table = _table([("hinge_door", {"n": 10, "acc_5deg2cm": 0.5, "acc_5deg5cm": 0.5, "acc_10deg5cm": 0.9,
                                     "acc_10deg10cm": 1.0})], None, "class", None, _unresolved(scores))
     assert table.count("&dagger;") == 2
+
+
+def _depth_fit_case(T_co_true, T_co_est, noise_m, seed=0):
+    """The fixture's cabinet rendered at the true pose (+ noise) and at the estimate; the fit at
+    the estimate, and the handle's label error it implies vs the true one."""
+    from gt_fixture import CAM, cabinet
+    from gt_tools import labels as L
+    from gt_tools.uncertainty import depth_error
+
+    mesh, _, parts = cabinet()
+    T_op = next(np.asarray(p[2]) for p in parts if p[0] == "handle")
+    d_true, _ = L.Renderer(mesh.vertices @ T_co_true[:3, :3].T + T_co_true[:3, 3], mesh.faces).render(CAM, np.eye(4))
+    d_true = np.where(d_true > 0, d_true + np.random.default_rng(seed).normal(0, noise_m, d_true.shape), 0.0)
+    rd, rf = L.Renderer(mesh.vertices @ T_co_est[:3, :3].T + T_co_est[:3, 3], mesh.faces).render(CAM, np.eye(4))
+    fit = L.depth_fit(d_true, rd, rf, np.asarray(mesh.face_normals) @ T_co_est[:3, :3].T, CAM, 0.02)
+    e_depth, C = depth_error(fit, T_co_est @ T_op)
+    return e_depth, C, U.pose_error(T_co_est @ T_op, T_co_true @ T_op)
+
+
+def test_the_frames_own_depth_measures_the_labels_error():
+    """A label 3 mm / 0.4 deg off, seen with 1 mm depth noise (the fixture's): the frame's depth
+    gives its error back. The cabinet seen obliquely holds all six directions."""
+    from core.se3 import look_at_T_wc, rot_axis_angle
+
+    T_cw = inv_T(look_at_T_wc(np.array([0.55, -0.5, 0.45]), np.array([0.0, 0.0, 0.15])))  # object at the origin
+    D = make_T(rot_axis_angle([0.3, 1.0, 0.2], np.radians(0.4)), [0.002, -0.0015, 0.0017])
+    e_depth, C, e_true = _depth_fit_case(T_cw, D @ T_cw, 0.001)
+    assert np.linalg.norm(e_true[3:]) > 0.0025
+    # one Gauss-Newton step on ~20k pixels: within 0.3 mm and 0.05 deg of the truth (second-order
+    # terms of a 0.4 deg rotation over a 0.3 m object ~0.01 mm; edge pixels the rest)
+    assert np.linalg.norm(e_depth[3:] - e_true[3:]) < 0.0003
+    assert np.degrees(np.linalg.norm(e_depth[:3] - e_true[:3])) < 0.05
+    # its own covariance is the noise over many pixels: far below the error it found
+    assert 1000 * np.sqrt(np.trace(C[3:, 3:])) < 0.1
+
+
+def test_a_slide_the_view_cannot_see_gets_no_depth_correction():
+    """The cabinet's front seen head-on from 0.7 m: a 4 mm slide along the front is invisible to
+    point-to-plane residuals except at the few edge pixels; the damped fit leaves it alone instead of
+    inventing a correction, and still measures a 2 mm offset along the view."""
+    from core.se3 import look_at_T_wc
+
+    T_cw = inv_T(look_at_T_wc(np.array([0.0, -0.85, 0.15]), np.array([0.0, 0.0, 0.15])))
+    R_co = T_cw[:3, :3]
+    slide_c = R_co @ np.array([1.0, 0.0, 0.0])  # along the front, in the camera
+    view_c = np.array([0.0, 0.0, 1.0])
+    D = make_T(t=0.004 * slide_c + 0.002 * view_c)
+    e_depth, _, e_true = _depth_fit_case(T_cw, D @ T_cw, 0.001)
+    # the depth offset is found to 0.3 mm (noise and mixed pixels at the silhouette)
+    assert abs(np.dot(e_depth[3:], view_c) - np.dot(e_true[3:], view_c)) < 0.0003
+    # the slide stays with the other links' covariances: the damped fit moves < 0.5 mm of the 4 mm
+    # along it (measured 0.002 mm; an undamped step on the silhouette's mixed pixels would guess)
+    assert abs(np.dot(e_depth[3:], slide_c)) < 0.0005
