@@ -147,27 +147,33 @@ def block_d2(e: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_model(labels: list[dict]) -> dict:
-    """The calibrated model, in two steps on the calibration labels:
-    1. its shape by maximum likelihood (errors as independent zero-mean Gaussians): the sd factors
-       of T_wc and T_wo and of the depth's share, and the floor's rotation and translation sd (T_op's
-       factor stays 1: the annotation parts here are exact, so the labels cannot tell it);
-    2. the inflation of each block so that 95 % of the calibration labels lie inside their 95 %
+    """The calibrated model, in three steps on the calibration labels:
+    1. the links' shape by maximum likelihood (errors as independent zero-mean Gaussians): the sd
+       factors of T_wc and T_wo and the floor's rotation and translation sd, without the depth's
+       share (T_op's factor stays 1: the annotation parts here are exact, so the labels cannot tell
+       it);
+    2. the depth share's factor by maximum likelihood with the links' shape held: the depth measures
+       what the links miss in the directions a view holds, and only there, so it is added to the
+       links rather than fitted with them (fitted jointly it drove every link factor and the floor
+       to zero on these well-held views, leaving no bound at all along a slide the depth cannot see);
+    3. the inflation of each block so that 95 % of the calibration labels lie inside their 95 %
        ellipsoid (split-conformal: the errors are correlated within a session and heavier-tailed
        than a Gaussian, so the likelihood fit alone covers less)."""
     e, links = _arrays(labels)
 
-    def shape(log_p):
+    def shape(log_p, log_d=-np.inf):
         p = np.exp(log_p)
         return {"scales": (p[0], p[1], 1.0), "floor": (np.degrees(p[2]), 1000 * p[3]), "inflation": (1.0, 1.0),
-                "depth_scale": p[4]}
+                "depth_scale": float(np.exp(log_d))}
 
-    def nll(log_p):
-        S = covariances(links, shape(log_p))
+    def nll(model):
+        S = covariances(links, model)
         return float(np.sum(np.linalg.slogdet(S)[1] + np.einsum("ni,nij,nj->n", e, np.linalg.inv(S), e)))
 
-    res = minimize(nll, np.log([1.0, 1.0, 1e-3, 1e-3, 1.0]), method="Nelder-Mead",
-                   options={"xatol": 1e-4, "fatol": 1e-4, "maxiter": 4000})
-    model = shape(res.x)
+    opts = {"xatol": 1e-4, "fatol": 1e-4, "maxiter": 4000}
+    links_fit = minimize(lambda x: nll(shape(x)), np.log([1.0, 1.0, 1e-3, 1e-3]), method="Nelder-Mead", options=opts)
+    depth_fit = minimize(lambda x: nll(shape(links_fit.x, x[0])), [0.0], method="Nelder-Mead", options=opts)
+    model = shape(links_fit.x, depth_fit.x[0])
     d_rot, d_t = block_d2(e, covariances(links, model))
     lim = chi2.ppf(0.95, 3)
     model["inflation"] = (float(np.sqrt(max(np.quantile(d_rot, 0.95) / lim, 1e-6))),
@@ -222,8 +228,11 @@ def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
              "fit on seeds 7404 and 7505 alone covered 89 % (rotation) / 87 % (translation) of these reported "
              "labels at 95 %; seed 7606 was then added to the calibration set, so seeds 7101 and 7202 were seen "
              "once before that fit, and that model (without the depth term) covered 92 % / 86 % of them; seed "
-             f"{', '.join(map(str, FRESH_SEEDS))} was added with the depth term and is reported once, never seen "
-             "before.\n"]
+             f"{', '.join(map(str, FRESH_SEEDS))} was added with the depth term. Its first report was of a joint fit "
+             "of all factors (92 % / 92 % with picks, 92 % / 94 % without, seed 7909 alone 94 / 94 and 96 / 99 %), "
+             "which set every link factor and the floor to zero; the staged fit below replaced it for that "
+             "reason (no bound left along a slide the depth cannot see), not for its coverage, and is its "
+             "second look at these seeds.\n"]
     data = {"model": model, "calibration_seeds": CALIB_SEEDS, "report_seeds": REPORT_SEEDS, "modes": {}}
     for mode, title in (("picks", "With picks"), ("auto", "Without picks (automatic registration)")):
         labels = _good([x for r in test for x in r[mode]])

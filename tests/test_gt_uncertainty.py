@@ -108,7 +108,7 @@ def test_a_well_constrained_trajectory_gets_a_small_bound_that_holds(session):
                 continue
             u = f["uncertainty"]
             # small enough for the tightest accuracy (5deg2cm): under the flag limits, so not flagged
-            # (measured ~5.5 mm / 0.6 deg: mostly the camera's scaled 0.02 deg acting over 0.75 m, and the floor)
+            # (measured 2.1-2.4 mm / 0.18 deg: mostly the camera's scaled 0.02 deg acting over 0.75 m, and the floor)
             cfg = LabelConfig()
             assert u["trans_bound95_mm"] < cfg.uncertainty_flag_mm and u["rot_bound95_deg"] < cfg.uncertainty_flag_deg
             assert not any(r.startswith("label uncertainty") for r in f["reasons"])
