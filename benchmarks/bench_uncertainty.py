@@ -76,7 +76,8 @@ def collect_labels(root: Path, gt: dict) -> list[dict]:
                 np.outer(u["depth_error"], u["depth_error"]) + np.asarray(u["depth_error_cov"]))
             out.append({"class": p["class"], "part": p["name"], "index": i, "object_suspect": bool(lab.get("object_suspect")),
                         "error": U.pose_error(np.asarray(f["T_cp"]), T_true).tolist(),
-                        "links": [links[k].tolist() for k in ("T_wc", "T_wo", "T_op")] + [d.tolist()]})
+                        "links": [links[k].tolist() for k in ("T_wc", "T_wo", "T_op")] + [d.tolist()],
+                        "cov": u.get("T_cp_cov"), "refined": bool(f.get("refined_to_depth"))})
     return out
 
 
@@ -121,6 +122,9 @@ def run_session(scene: str, seed: int, work: Path, scale: float) -> dict:
     gt_tools.run_object(root, ref, root / "picks_sim.json")
     gt_tools.run_labels(root, cfg)
     rec["picks"] = collect_labels(root, gt)
+    gt_tools.run_labels(root, LabelConfig(frame_stride=LABEL_STRIDE, write_masks=False, write_bop=False,
+                                          refine_to_depth=True))
+    rec["picks_refined"] = collect_labels(root, gt)
     rec["part_mesh"] = collect_part_meshes(root, gt, np.random.default_rng([seed, 3]))
     rec["time_s"] = time.perf_counter() - t0
     return rec
@@ -181,11 +185,12 @@ def fit_model(labels: list[dict]) -> dict:
     return model
 
 
-def coverage(labels: list[dict], model: dict) -> dict:
+def coverage(labels: list[dict], model: dict | None) -> dict:
     """Shares inside the q ellipsoids (rotation and translation blocks, chi2(3)) for QUANTILES, and
-    the median predicted vs true error sizes."""
+    the median predicted vs true error sizes; ``model`` None: each label's own written covariance
+    (the shipped LabelConfig's)."""
     e, links = _arrays(labels)
-    S = covariances(links, model)
+    S = np.array([x["cov"] for x in labels]) if model is None else covariances(links, model)
     d_rot, d_t = block_d2(e, S)
     out = {"n": len(e)}
     for q in QUANTILES:
@@ -273,6 +278,30 @@ def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
             lines.append(f"Seed {', '.join(map(str, FRESH_SEEDS))} alone ({mode}, {c['n']} labels): inside the 95 % "
                          f"ellipsoid rotation {100 * c['rot_0.95']:.0f} %, translation {100 * c['trans_0.95']:.0f} %.")
     lines.append("")
+    refined = _good([x for r in test for x in r.get("picks_refined", []) if x.get("refined") and x.get("cov")])
+    if refined:
+        lines += ["### Labels refined to their own depth (`LabelConfig.refine_to_depth`, with picks)\n",
+                  "Each frame's labels moved until the posed reference mesh lies on the frame's depth (docs/"
+                  "uncertainty.md); bounds from each label's written covariance (the shipped factors, not fitted on "
+                  "refined labels). Beside it the same (part, frame) labels unrefined.\n",
+                  "| class | labels | rotation inside 68 / 95 % | translation inside 68 / 95 % | "
+                  "rotation median predicted / true (deg) | translation median predicted / true (mm) | "
+                  "unrefined true median rotation (deg) / translation (mm) |", "|---|---|---|---|---|---|---|"]
+        plain = {(x["part"], x["index"], r["scene"], r["seed"]): x for r in test for x in _good(r["picks"])}
+        keyed = [((x["part"], x["index"], r["scene"], r["seed"]), x) for r in test
+                 for x in _good(r.get("picks_refined", [])) if x.get("refined") and x.get("cov")]
+        data["refined"] = {}
+        for cls in sorted({x["class"] for x in refined}) + ["**all**"]:
+            rows = [(k, x) for k, x in keyed if cls == "**all**" or x["class"] == cls]
+            c = coverage([x for _, x in rows], None)
+            old = np.array([plain[k]["error"] for k, _ in rows if k in plain])
+            c["unrefined_rot_median_deg"] = float(np.degrees(np.median(np.linalg.norm(old[:, :3], axis=1))))
+            c["unrefined_trans_median_mm"] = float(1000 * np.median(np.linalg.norm(old[:, 3:], axis=1)))
+            data["refined"][cls] = c
+            lines.append(_row(cls, c) + f" {c['unrefined_rot_median_deg']:.3f} / {c['unrefined_trans_median_mm']:.2f} |")
+        n_all = sum(len(r.get("picks_refined", [])) for r in test)
+        lines += ["", f"{len(refined)} of {n_all} labels were refined (the others: too few pixels agree with the depth, "
+                  "or the move was past the limits).", ""]
     lines.append("Per reported session, with picks, inside the 95 % ellipsoid (rotation / translation): "
                  + "; ".join(by_session) + ". The errors are shared within a session, so a session is mostly in or out.")
     pm = [p for r in test for p in r["part_mesh"]]

@@ -114,5 +114,9 @@ class LabelConfig:
     uncertainty_inflation: tuple = (0.422, 0.454)  # (rotation, translation) sd factors that make 95 % hold (fitted)
     uncertainty_depth_scale: float = 0.863  # sd factor of the error the frame's own depth measures (fitted; 0: not used)
     depth_fit_min_px: int = 500      # fewer object pixels agreeing with the measured depth: no depth term
+    refine_to_depth: bool = False    # move each frame's labels by what its depth measures (docs/uncertainty.md)
+    refine_max_mm: float = 10.0      # ... unless the object's centre would move more than this
+    refine_max_deg: float = 2.0      # ... or it would turn more than this (then flagged, not moved)
+    refine_iterations: int = 4       # depth fits at most, each from a new rendering
     uncertainty_flag_deg: float = 2.5  # rotation 95 % bound above this: flagged (half of 5deg2cm's 5 deg)
     uncertainty_flag_mm: float = 10.0  # translation 95 % bound above this: flagged (half of 5deg2cm's 2 cm)

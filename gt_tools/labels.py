@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.camera import PinholeCamera, camera_rays
-from core.se3 import inv_T, transform_points
+from core.se3 import inv_T, make_T, transform_points
 
 
 def faces_in_box(ref_mesh, T_op: np.ndarray, size_m, margin_m: float) -> np.ndarray:
@@ -91,6 +91,20 @@ class DepthFit:
     H: np.ndarray         # (6, 6) Gauss-Newton Hessian of the inlier residuals, damped as solved (x's units)
     sigma_m: float        # robust sd of the point-to-plane residuals after the correction
     pixels: int           # inlier pixels of the final round
+    damping: float = 0.0  # what was added to H's diagonal: the undamped Hessian is H - damping I
+
+    def delta_T(self) -> np.ndarray:
+        """(4, 4) the correction as a camera-frame transform: ``delta_T @ T_co`` is the posed mesh
+        moved onto the measured depth."""
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_rotvec(self.x[:3] / self.L).as_matrix()
+        return make_T(R, self.centre + self.x[3:] - R @ self.centre)
+
+    def gain(self) -> np.ndarray:
+        """(6, 6) ``A`` in x's units: the share of a true error the step removes (x_hat = A x_true
+        + noise); 1 along directions the view holds, 0 along damped ones."""
+        return np.eye(6) - self.damping * np.linalg.inv(self.H)
 
 
 def depth_fit(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.ndarray, face_normals_c: np.ndarray,
@@ -124,10 +138,11 @@ def depth_fit(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.ndarr
         if int(w.sum()) < min_px:
             return None
     H = J[w].T @ J[w]
-    H = H + damping * np.linalg.eigvalsh(H)[-1] * np.eye(6)
+    lam = damping * float(np.linalg.eigvalsh(H)[-1])
+    H = H + lam * np.eye(6)
     x = np.linalg.solve(H, J[w].T @ r[w])
     sigma = float(np.sqrt(np.mean((r[w] - J[w] @ x) ** 2)))
-    return DepthFit(x, c, L, H, sigma, int(w.sum()))
+    return DepthFit(x, c, L, H, sigma, int(w.sum()), lam)
 
 
 def bbox_xywh(mask: np.ndarray) -> list[int]:

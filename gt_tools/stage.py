@@ -225,6 +225,34 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
     return out
 
 
+def _refine_to_depth(T_wc, T_wo, fit, depth, whole, face_normals_o, cam, cfg: LabelConfig):
+    """The frame's camera moved until the posed reference mesh lies on its depth: up to
+    ``refine_iterations`` depth fits (each from a new rendering: one step under-corrects a lateral
+    slide, the pixels pair up along rays), stopped once a step moves the object's centre less than
+    0.05 mm. Returns (T_wc, the last fit, None) or, past the limits (``refine_max_mm`` /
+    ``refine_max_deg`` in all), (the recon T_wc, the first fit, the reason)."""
+    T, first, total = T_wc, fit, np.eye(4)
+    for _ in range(cfg.refine_iterations):
+        D = fit.delta_T()
+        total = D @ total
+        T = T @ inv_T(D)  # the camera that sees the mesh moved by D
+        if np.linalg.norm(fit.x[3:]) < 5e-5:
+            break
+        rd, rf = whole.render(cam, T)
+        nxt = L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T) @ T_wo)[:3, :3].T, cam, cfg.agree_tol_m,
+                          cfg.depth_fit_min_px)
+        if nxt is None:
+            break
+        fit = nxt
+    c = first.centre
+    move_mm = 1000 * np.linalg.norm(total[:3, :3] @ c + total[:3, 3] - c)
+    turn_deg = np.degrees(np.arccos(np.clip((np.trace(total[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    if move_mm > cfg.refine_max_mm or turn_deg > cfg.refine_max_deg:
+        return T_wc, first, (f"the frame's depth asks to move the object {move_mm:.1f} mm / {turn_deg:.2f} deg "
+                             f"(limits {cfg.refine_max_mm:g} mm / {cfg.refine_max_deg:g} deg): not refined")
+    return T, fit, None
+
+
 def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -> dict:
     t0 = time.perf_counter()
     traj = load_trajectory(s)
@@ -259,6 +287,11 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
         rd, rf = whole.render(cam, T_wc)
         fit = L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T_wc) @ T_wo)[:3, :3].T, cam, cfg.agree_tol_m,
                           cfg.depth_fit_min_px)
+        T_wc_recon, refined, refine_reason = T_wc, False, None
+        if cfg.refine_to_depth and fit is not None:
+            T_wc, fit, refine_reason = _refine_to_depth(T_wc, T_wo, fit, depth, whole, face_normals_o, cam, cfg)
+            refined = refine_reason is None
+            rd, rf = whole.render(cam, T_wc)
         scene_camera[str(i)] = L.bop_camera_entry(cam, s.depth_scale_m, T_wc)
         scene_gt[str(i)], scene_info[str(i)] = [], []
         for it in info:
@@ -266,12 +299,12 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
             T_op = np.asarray(p["T_op"], np.float64)
             T_cp = inv_T(T_wc) @ T_wo @ T_op
             u = None if it["S_op"] is None else UG.label_uncertainty(
-                T_wc, S_wc_by_frame.get(i), T_wo, S_wo, T_op, it["S_op"], cfg.uncertainty_scales,
-                cfg.uncertainty_floor, cfg.uncertainty_inflation, fit, cfg.uncertainty_depth_scale)
+                T_wc_recon, S_wc_by_frame.get(i), T_wo, S_wo, T_op, it["S_op"], cfg.uncertainty_scales,
+                cfg.uncertainty_floor, cfg.uncertainty_inflation, fit, cfg.uncertainty_depth_scale, refined)
             ad, _ = it["alone"].render(cam, T_wc)
             lab = L.label_frame(depth, rd, rf, it["faces"], ad, cfg.agree_tol_m)
             n_vis = int(lab.visible.sum())
-            reasons = list(poor) + ([doubtful[i]] if i in doubtful else [])
+            reasons = list(poor) + ([doubtful[i]] if i in doubtful else []) + ([refine_reason] if refine_reason else [])
             if n_vis >= cfg.min_visible_px and lab.depth_residual_mm > cfg.residual_flag_mm:
                 reasons.append(f"depth residual {lab.depth_residual_mm:.1f} mm > {cfg.residual_flag_mm} mm")
             if lab.rendered_px >= cfg.min_visible_px and lab.agree_fract is not None and lab.agree_fract < 0.5:
@@ -280,7 +313,8 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
             it["frames"].append({"index": i, "T_cp": T_cp, "visible_px": n_vis, "depth_residual_mm": lab.depth_residual_mm,
                                  "depth_bias_mm": lab.depth_bias_mm, "rendered_px": lab.rendered_px,
                                  "agree_fract": lab.agree_fract, "px_count_all": int(lab.all_mask.sum()),
-                                 "tracked": True, "flagged": bool(reasons), "reasons": reasons, "uncertainty": u})
+                                 "tracked": True, "flagged": bool(reasons), "reasons": reasons, "uncertainty": u,
+                                 "refined_to_depth": refined})
             if cfg.write_masks:
                 write_png_atomic(staged.staged(f"gt/masks/{p['name']}/{i:06d}.png"), lab.visible.astype(np.uint8) * 255)
             scene_gt[str(i)].append(L.bop_gt_entry(T_cp, it["obj_id"]))

@@ -95,23 +95,45 @@ def calibrated_covariance(shares: dict, scales, floor, inflation, depth_scale: f
     return sum(parts.values()), parts
 
 
+def refined_shares(parts: dict, fit, T_cp: np.ndarray) -> dict:
+    """Each share (6, 6) of a label that was moved by its frame's depth measurement (``fit``, a
+    ``labels.DepthFit``): the step removes the error along the directions the view holds, so the
+    remaining error is ``(I - A) e - n`` with ``A`` the step's gain and ``n`` its noise. Returns
+    {name: (I - A) P (I - A)^T} plus "depth": cov(n); the "floor" (errors no fit sees: the mesh's
+    and the rendering's own) is kept whole."""
+    M = U.parameter_map(fit.centre, fit.L, T_cp[:3, 3])
+    A = M @ fit.gain() @ np.linalg.inv(M)
+    keep = np.eye(6) - A
+    out = {k: P if k == "floor" else keep @ P @ keep.T for k, P in parts.items()}
+    out["depth"] = fit.sigma_m ** 2 * (M @ np.linalg.inv(fit.H) @ M.T)
+    return out
+
+
 def label_uncertainty(T_wc: np.ndarray, S_wc: np.ndarray | None, T_wo: np.ndarray, S_wo: np.ndarray | None,
                       T_op: np.ndarray, S_op: np.ndarray, scales, floor, inflation, depth=None,
-                      depth_scale: float = 0.0) -> dict | None:
+                      depth_scale: float = 0.0, refined: bool = False) -> dict | None:
     """One label's uncertainty (``calibrated_covariance`` of the links' shares, and of the frame's
     own depth's disagreement when ``depth``, a ``labels.DepthFit``, is given). None when T_wc's or
     T_wo's covariance is missing (files written before they were recorded): unknown, not zero.
     Returns {"T_cp_cov", readable figures (core.uncertainty.readable), "links": per term its
     rotation and translation sd in the label (deg, mm), "depth_error": the error the depth measures
-    (6,) and "depth_error_cov" its own covariance (6, 6), or None}."""
+    (6,) and "depth_error_cov" its own covariance (6, 6), or None}. ``refined``: the label was moved
+    by that measurement (``LabelConfig.refine_to_depth``): the calibrated links without the depth
+    share, each carried through the step (``refined_shares``), plus the step's own noise."""
     if S_wc is None or S_wo is None:
         return None
     _, shares = U.label_covariance(T_wc, S_wc, T_wo, S_wo, T_op, S_op)
     e = C = None
+    T_cp = np.linalg.inv(T_wc) @ T_wo @ T_op
     if depth is not None:
-        e, C = depth_error(depth, np.linalg.inv(T_wc) @ T_wo @ T_op)
+        e, C = depth_error(depth, T_cp)
         shares["depth"] = np.outer(e, e) + C
-    S, parts = calibrated_covariance(shares, scales, floor, inflation, depth_scale)
+    if refined and depth is not None:
+        _, parts = calibrated_covariance({k: v for k, v in shares.items() if k != "depth"}, scales, floor, inflation)
+        parts = refined_shares(parts, depth, T_cp)
+        S = sum(parts.values())
+    else:
+        S, parts = calibrated_covariance(shares, scales, floor, inflation, depth_scale)
     links = {k: {"rot_sd_deg": float(np.degrees(np.sqrt(max(np.trace(P[:3, :3]), 0.0)))),
                  "trans_sd_mm": float(1000 * np.sqrt(max(np.trace(P[3:, 3:]), 0.0)))} for k, P in parts.items()}
     return {"T_cp_cov": S.tolist(), **U.readable(S), "links": links,

@@ -220,3 +220,33 @@ def test_a_slide_the_view_cannot_see_gets_no_depth_correction():
     # the slide stays with the other links' covariances: the damped fit moves < 0.5 mm of the 4 mm
     # along it (measured 0.002 mm; an undamped step on the silhouette's mixed pixels would guess)
     assert abs(np.dot(e_depth[3:], slide_c)) < 0.0005
+
+
+def test_refining_to_depth_removes_what_the_view_holds(session):
+    """The trajectory slid 6 mm x sin along the table (the cabinet, seen obliquely, holds that
+    direction): with refine_to_depth each frame's labels move onto its depth, their true error falls
+    from millimetres to the depth noise's share, and stays inside the refined bound."""
+    root, truth = session
+    R_rw = inv_T(truth["T_wc"][0])[:3, :3]
+    slide_w = R_rw @ np.array([1.0, 0.0, 0.0])
+    true = _write_trajectory(root, truth, slide_w, 0.006, SLIDE_SD_M)
+    gt_tools.run_labels(root, LabelConfig(write_bop=False, write_masks=False, refine_to_depth=True))
+    T_wc_recon = [np.asarray(f["T_wc"]) for f in json.loads((root / "recon" / "trajectory.json").read_text())["frames"]]
+    T_wo = np.asarray(json.loads((root / "gt" / "object.json").read_text())["T_wo"])
+    before, after, inside = [], [], 0
+    for name, lab in _labels(root).items():
+        for f in lab["frames"]:
+            if not f["visible_px"]:
+                continue
+            assert f["refined_to_depth"]
+            T_true = _true_T_cp(truth, true, name, f["index"])
+            unrefined = inv_T(T_wc_recon[f["index"]]) @ T_wo @ np.asarray(lab["T_op"])
+            before.append(np.linalg.norm(U.pose_error(unrefined, T_true)[3:]))
+            e = U.pose_error(np.asarray(f["T_cp"]), T_true)
+            after.append(np.linalg.norm(e[3:]))
+            inside += U.within_bound(e, np.asarray(f["uncertainty"]["T_cp_cov"]), 0.95)[1]
+    assert np.median(before) > 0.002  # the slide: |6 mm sin|, median ~4 mm
+    # left after the fits: the 1 mm depth noise over thousands of pixels and the rendering's
+    # discretisation; measured 0.006-0.19 mm, median 0.03 mm
+    assert np.median(after) < 0.0003
+    assert inside == len(after)
