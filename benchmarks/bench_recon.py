@@ -514,12 +514,14 @@ def insitu_report(rows: list[dict], wall_s: float, real: Path | None) -> str:
 
     lines = [f"Synthetic in-situ: {INSITU['scene']} x2.1 (a 0.8 m kitchen base cabinet) on a floor against a wall, "
              f"seed {INSITU['seed']}, {INSITU['frames']} frames in {INSITU['orbits']} sweeps of +-70 deg 1.3-2.3 m "
-             f"away, depth at resolution_scale {INSITU['resolution_scale']} (640x480); the profile was chosen on "
-             "seeds 401 and 402 only (docs/recon.md, Scene profiles). "
+             f"away, depth at resolution_scale {INSITU['resolution_scale']} (640x480); the profile's tracking "
+             "settings were chosen on seeds 401 and 402 only, its loop-closure settings on those and on the real "
+             "sequence's frames 0-299 (docs/recon.md, Scene profiles). "
              + (f"Real: {real} (7-Scenes redkitchen, 1000 Kinect v1 frames at 640x480, the copy in "
                 "andyzeng/tsdf-fusion-python's data folder; reference poses from KinectFusion, not motion capture; "
-                "imported with `capture import tsdf-fusion`), run once with the profile as chosen on the synthetic "
-                "seeds." if real else "Real in-situ sequence: not run (pass --real-insitu SESSION).")
+                "imported with `capture import tsdf-fusion`); not an independent check any more: its first 300 "
+                "frames were used to choose the loop-closure settings." if real
+                else "Real in-situ sequence: not run (pass --real-insitu SESSION).")
              + " Every method on the same frames; ATE: rigid alignment (no scale), RMSE over the frames it posed; "
              "RPE: 1-frame steps, RMSE. ms/frame: wall time of the whole run over its frames on this loaded "
              "2-core machine (ours: tracking, loop closure, fusion, refinement and pose check; the baselines: "
