@@ -25,6 +25,7 @@ MEASURES = {
     "batch": ["pipeline", "recon", "gt_tools", "eval", "safag", "core"],
     "recon_long": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "recon_insitu": ["recon", "synth", "core/camera.py", "core/se3.py", "benchmarks/recon_baselines.py"],
+    "recon_insitu_tune": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "safag_ddp": ["safag"],
     "capture": ["capture"],
     "synth": ["synth"],
@@ -99,13 +100,39 @@ def _measured(d: dict) -> dt.datetime | None:
 CODE_SUFFIXES = (".py", ".pt")  # what a result measures: source and model weights, not docs or cards
 
 
+def program_of(source: str) -> str | None:
+    """``source`` (Python) as its code alone: ast.dump of the parsed file with docstrings dropped
+    (comments never reach the tree); None when it does not parse."""
+    import ast
+
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return None
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr) \
+                and isinstance(getattr(body[0], "value", None), ast.Constant) and isinstance(body[0].value.value, str):
+            node.body = body[1:]
+    return ast.dump(tree)
+
+
+def _program(commit: str, path: str) -> str | None:
+    """``program_of`` a .py file at ``commit``; None when it is absent there or does not parse."""
+    out = subprocess.run(["git", "-C", str(REPO), "show", f"{commit}:{path}"], capture_output=True, text=True)
+    return program_of(out.stdout) if out.returncode == 0 else None
+
+
 def _code_changed_since(commit: str, paths) -> list:
-    """The code files under ``paths`` that differ between ``commit`` and HEAD (None: unknown commit)."""
+    """The code files under ``paths`` that differ between ``commit`` and HEAD (None: unknown commit);
+    a .py file whose change is only to comments or docstrings does not count."""
     out = subprocess.run(["git", "-C", str(REPO), "diff", "--name-only", commit, "HEAD", "--", *paths],
                          capture_output=True, text=True)
     if out.returncode != 0:
         return None
-    return [f for f in out.stdout.split() if f.endswith(CODE_SUFFIXES)]
+    changed = [f for f in out.stdout.split() if f.endswith(CODE_SUFFIXES)]
+    return [f for f in changed if not f.endswith(".py") or _program(commit, f) is None
+            or _program(commit, f) != _program("HEAD", f)]
 
 
 def staleness(name: str, d: dict) -> str | None:
@@ -148,7 +175,8 @@ def main() -> None:
     parts = ["# Benchmarks\n\nEvery section below was written by the script named in its command line "
              "(`benchmarks/bench_*.py`); this file is assembled by `.venv/bin/python benchmarks/build_benchmarks_md.py`.\n",
              "## Headline figures\n\n" + headline_table(data) + "\n\n'stale': the code the figure measures (the .py "
-             "files and model weights of its folders) changed after the commit it was measured at; re-run its script.\n"]
+             "files and model weights of its folders; comments and docstrings aside) changed after the commit it was "
+             "measured at; re-run its script.\n"]
     for p in sorted(results, key=key):
         text = p.read_text()
         why = staleness(p.stem, data.get(p.stem, {})) if p.stem in MEASURES else None

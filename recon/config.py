@@ -14,7 +14,7 @@ SCENE_PROFILES: dict[str, dict] = {
         "depth_max_m": 3.0, "crop_x_m": (-2.5, 2.5), "crop_y_m": (-2.5, 2.5),
         "plane_removal": False,  # the floor and the walls are what holds the camera; there is no table
         "refine_table": False,
-        "track_voxel_m": 0.035, "normal_radius_m": 0.10,  # 12 / 45 mm: the orbit came out 1.6 % small
+        "track_voxel_m": 0.035, "normal_radius_m": 0.10,  # 12 / 45 mm: ATE 11-22 mm, orbit 0.7-1.5 % too large
         "icp_max_dist_m": (0.09, 0.045), "tukey_k_m": 0.06, "tukey_k_fine_m": 0.015,
         "max_inlier_rmse_m": 0.06, "max_step_m": 0.3,
         "keyframe_step_m": 0.3, "loop_max_dist_m": 0.8,

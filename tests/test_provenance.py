@@ -27,3 +27,18 @@ def test_a_result_older_than_its_code_is_stale():
     assert b.staleness("recon", {"date": "2000-01-01 00:00 UTC"}).startswith("stale")  # before any commit
     assert b.staleness("recon", {"date": "2999-01-01 00:00 UTC"}) is None  # after every commit
     assert b.staleness("recon", {}) is None  # no date recorded: nothing to compare
+
+
+def test_a_comment_or_docstring_change_is_not_a_code_change():
+    """Only code makes a figure stale: the same program with other comments and docstrings is equal,
+    a changed value is not."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_benchmarks_md", REPO / "benchmarks" / "build_benchmarks_md.py")
+    b = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(b)
+    old = 'def f(x):\n    """Old words."""\n    return x + 1  # one\n\nVOXEL = 0.035  # 12 mm: too small\n'
+    new = 'def f(x):\n    """New words, longer."""\n    return x + 1\n\nVOXEL = 0.035  # 12 mm: too large\n'
+    assert b.program_of(old) == b.program_of(new)
+    assert b.program_of(old) != b.program_of(old.replace("0.035", "0.030"))
+    assert b.program_of("def (") is None
