@@ -278,7 +278,9 @@ def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
             lines.append(f"Seed {', '.join(map(str, FRESH_SEEDS))} alone ({mode}, {c['n']} labels): inside the 95 % "
                          f"ellipsoid rotation {100 * c['rot_0.95']:.0f} %, translation {100 * c['trans_0.95']:.0f} %.")
     lines.append("")
-    refined = _good([x for r in test for x in r.get("picks_refined", []) if x.get("refined") and x.get("cov")])
+    keyed = [((x["part"], x["index"], r["scene"], r["seed"]), x) for r in test
+             for x in _good(r.get("picks_refined", [])) if x.get("refined") and x.get("cov")]
+    refined = [x for _, x in keyed]
     if refined:
         lines += ["### Labels refined to their own depth (`LabelConfig.refine_to_depth`, with picks)\n",
                   "Each frame's labels moved until the posed reference mesh lies on the frame's depth (docs/"
@@ -288,8 +290,6 @@ def report(calib: list[dict], test: list[dict]) -> tuple[str, dict]:
                   "rotation median predicted / true (deg) | translation median predicted / true (mm) | "
                   "unrefined true median rotation (deg) / translation (mm) |", "|---|---|---|---|---|---|---|"]
         plain = {(x["part"], x["index"], r["scene"], r["seed"]): x for r in test for x in _good(r["picks"])}
-        keyed = [((x["part"], x["index"], r["scene"], r["seed"]), x) for r in test
-                 for x in _good(r.get("picks_refined", [])) if x.get("refined") and x.get("cov")]
         data["refined"] = {}
         for cls in sorted({x["class"] for x in refined}) + ["**all**"]:
             rows = [(k, x) for k, x in keyed if cls == "**all**" or x["class"] == cls]

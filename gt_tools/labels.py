@@ -129,18 +129,18 @@ def depth_fit(depth_m: np.ndarray, rend_depth_m: np.ndarray, rend_face: np.ndarr
     L = float(np.sqrt(((q - c) ** 2).sum(1).mean())) or 1.0
     J = np.hstack([np.cross(q - c, n) / L, n])
     w = np.ones(len(r), bool)
-    for _ in range(rounds):
+    for k in range(rounds + 1):  # each round re-weights; the last solves with the final inliers
         H = J[w].T @ J[w]
-        x = np.linalg.solve(H + damping * np.linalg.eigvalsh(H)[-1] * np.eye(6), J[w].T @ r[w])
+        lam = damping * float(np.linalg.eigvalsh(H)[-1])
+        H = H + lam * np.eye(6)
+        x = np.linalg.solve(H, J[w].T @ r[w])
+        if k == rounds:
+            break
         after = r - J @ x
         sd = 1.4826 * float(np.median(np.abs(after[w])))
         w = np.abs(after) <= 3 * max(sd, 1e-6)
         if int(w.sum()) < min_px:
             return None
-    H = J[w].T @ J[w]
-    lam = damping * float(np.linalg.eigvalsh(H)[-1])
-    H = H + lam * np.eye(6)
-    x = np.linalg.solve(H, J[w].T @ r[w])
     sigma = float(np.sqrt(np.mean((r[w] - J[w] @ x) ** 2)))
     return DepthFit(x, c, L, H, sigma, int(w.sum()), lam)
 

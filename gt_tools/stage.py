@@ -225,6 +225,14 @@ def run_labels(session_dir, cfg: LabelConfig = LabelConfig(), progress=None) -> 
     return out
 
 
+def _render_and_fit(T_wc, T_wo, depth, whole, face_normals_o, cam, cfg: LabelConfig):
+    """The posed reference mesh rendered from ``T_wc`` (depth, face ids) and fitted to the frame's
+    ``depth`` (labels.depth_fit; None with too few agreeing pixels)."""
+    rd, rf = whole.render(cam, T_wc)
+    return rd, rf, L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T_wc) @ T_wo)[:3, :3].T, cam,
+                               cfg.agree_tol_m, cfg.depth_fit_min_px)
+
+
 def _refine_to_depth(T_wc, T_wo, fit, depth, whole, face_normals_o, cam, cfg: LabelConfig):
     """The frame's camera moved until the posed reference mesh lies on its depth: up to
     ``refine_iterations`` depth fits (each from a new rendering: one step under-corrects a lateral
@@ -238,9 +246,7 @@ def _refine_to_depth(T_wc, T_wo, fit, depth, whole, face_normals_o, cam, cfg: La
         T = T @ inv_T(D)  # the camera that sees the mesh moved by D
         if np.linalg.norm(fit.x[3:]) < 5e-5:
             break
-        rd, rf = whole.render(cam, T)
-        nxt = L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T) @ T_wo)[:3, :3].T, cam, cfg.agree_tol_m,
-                          cfg.depth_fit_min_px)
+        _, _, nxt = _render_and_fit(T, T_wo, depth, whole, face_normals_o, cam, cfg)
         if nxt is None:
             break
         fit = nxt
@@ -284,14 +290,13 @@ def _run_labels(s: Session, cfg: LabelConfig, progress, staged: StagedOutputs) -
                                      "tracked": False, "flagged": False})
             continue
         depth = s.read_depth_m(pos[i]).astype(np.float64)
-        rd, rf = whole.render(cam, T_wc)
-        fit = L.depth_fit(depth, rd, rf, face_normals_o @ (inv_T(T_wc) @ T_wo)[:3, :3].T, cam, cfg.agree_tol_m,
-                          cfg.depth_fit_min_px)
+        rd, rf, fit = _render_and_fit(T_wc, T_wo, depth, whole, face_normals_o, cam, cfg)
         T_wc_recon, refined, refine_reason = T_wc, False, None
         if cfg.refine_to_depth and fit is not None:
             T_wc, fit, refine_reason = _refine_to_depth(T_wc, T_wo, fit, depth, whole, face_normals_o, cam, cfg)
             refined = refine_reason is None
-            rd, rf = whole.render(cam, T_wc)
+            if refined:  # the labels and masks of the moved camera
+                rd, rf = whole.render(cam, T_wc)
         scene_camera[str(i)] = L.bop_camera_entry(cam, s.depth_scale_m, T_wc)
         scene_gt[str(i)], scene_info[str(i)] = [], []
         for it in info:

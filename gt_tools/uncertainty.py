@@ -95,17 +95,16 @@ def calibrated_covariance(shares: dict, scales, floor, inflation, depth_scale: f
     return sum(parts.values()), parts
 
 
-def refined_shares(parts: dict, fit, T_cp: np.ndarray) -> dict:
+def refined_shares(parts: dict, fit, T_cp: np.ndarray, noise_cov: np.ndarray) -> dict:
     """Each share (6, 6) of a label that was moved by its frame's depth measurement (``fit``, a
     ``labels.DepthFit``): the step removes the error along the directions the view holds, so the
-    remaining error is ``(I - A) e - n`` with ``A`` the step's gain and ``n`` its noise. Returns
-    {name: (I - A) P (I - A)^T} plus "depth": cov(n); the "floor" (errors no fit sees: the mesh's
-    and the rendering's own) is kept whole."""
+    remaining error is ``(I - A) e - n`` with ``A`` the step's gain and ``n`` its noise
+    (``noise_cov``: ``depth_error``'s covariance). Returns {name: (I - A) P (I - A)^T} plus "depth":
+    cov(n); the "floor" (errors no fit sees: the mesh's and the rendering's own) is kept whole."""
     M = U.parameter_map(fit.centre, fit.L, T_cp[:3, 3])
-    A = M @ fit.gain() @ np.linalg.inv(M)
-    keep = np.eye(6) - A
+    keep = np.eye(6) - M @ fit.gain() @ np.linalg.inv(M)
     out = {k: P if k == "floor" else keep @ P @ keep.T for k, P in parts.items()}
-    out["depth"] = fit.sigma_m ** 2 * (M @ np.linalg.inv(fit.H) @ M.T)
+    out["depth"] = noise_cov
     return out
 
 
@@ -130,7 +129,7 @@ def label_uncertainty(T_wc: np.ndarray, S_wc: np.ndarray | None, T_wo: np.ndarra
         shares["depth"] = np.outer(e, e) + C
     if refined and depth is not None:
         _, parts = calibrated_covariance({k: v for k, v in shares.items() if k != "depth"}, scales, floor, inflation)
-        parts = refined_shares(parts, depth, T_cp)
+        parts = refined_shares(parts, depth, T_cp, C)
         S = sum(parts.values())
     else:
         S, parts = calibrated_covariance(shares, scales, floor, inflation, depth_scale)

@@ -43,11 +43,10 @@ def stage_settings(values: dict, sources: dict | None = None, scene: str | None 
     recon = checked_config(stage_config_class("recon"), recon_values, sources.get("recon", "recon settings"))
     out = {}
     for stage in stages:
-        cls = stage_config_class(stage)
-        v = dict(values.get(stage) or {})
         if stage == "recon":
             out[stage] = recon
             continue
+        cls, v = stage_config_class(stage), dict(values.get(stage) or {})
         if getattr(cls, "PROFILES", None):
             v = {**v, "scene": scene} if scene is not None else {"scene": recon.scene, **v}
         out[stage] = checked_config(cls, v, sources.get(stage, f"{stage} settings"))

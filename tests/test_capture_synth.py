@@ -15,7 +15,7 @@ from synth.scenes import SCENE_NAMES
 from core.gapart import CLASS_NAMES
 from core.se3 import inv_T, is_rigid, transform_points
 from core.formats import Session
-from mesh_distance import dist_to, scene_of
+from gt_tools.register import SurfaceDistance
 
 SMALL = SynthConfig(resolution_scale=0.25)  # 256x192 depth, 320x180 colour: a few frames in seconds
 SEEDS = range(8)
@@ -89,17 +89,17 @@ def test_mounted_parts_sit_on_their_surface_and_face_out(scenes):
         for k, p in enumerate(sc.parts):
             if p.cls not in MOUNTED:
                 continue
-            host = scene_of(without_part(sc, k))
+            host = SurfaceDistance(without_part(sc, k))
             sx, sy, sz = p.size_m
             if p.cls == "hinge_handle":  # a bail is mounted at its two pivots, the bar's ends
                 mount = [[-sx / 2, 0, -sz / 2], [sx / 2, 0, -sz / 2]]
             else:
                 mount = [[0, 0, -sz / 2]]
-            d_mount = dist_to(host, transform_points(p.T_op, np.array(mount)))
+            d_mount = host(transform_points(p.T_op, np.array(mount)))
             # 5 mm: a bail pivot sits on its boss 1-4 mm from the box edge (rod radius, boss end)
             assert d_mount.max() < 0.005, (sc.name, p.name, d_mount)
             out = transform_points(p.T_op, np.array([[0, 0, sz / 2 + 0.005]]))
-            assert dist_to(host, out)[0] > 0.005 + 0.3 * sz, (sc.name, p.name)  # (a bail: the lid is near)
+            assert host(out)[0] > 0.005 + 0.3 * sz, (sc.name, p.name)  # (a bail: the lid is near)
 
 
 def test_hinged_parts_hinge_at_minus_y_and_close_onto_the_body(scenes):
@@ -120,15 +120,15 @@ def test_hinged_parts_hinge_at_minus_y_and_close_onto_the_body(scenes):
             T_closed = M @ p.T_op
             np.testing.assert_allclose(T_closed[:3, 2], closed_normal, atol=1e-9)
             m = sc.object_mesh
-            body = scene_of(trimesh.Trimesh(m.vertices, m.faces[sc.face_part < 0], process=False))
+            body = SurfaceDistance(trimesh.Trimesh(m.vertices, m.faces[sc.face_part < 0], process=False))
             sx, sy, sz = p.size_m
             # near the corners (4 mm in): over the box's walls (>= 12 mm thick) or the laptop's base
             inner = [[a * (sx / 2 - 0.004), b * (sy / 2 - 0.004), -sz / 2] for a in (-1, 1) for b in (-1, 1)]
-            d = dist_to(body, transform_points(T_closed, np.array(inner)))
+            d = body(transform_points(T_closed, np.array(inner)))
             assert d.max() < 0.002, (sc.name, d)  # the closed panel's inner face lies on the body
             # and while open, the free edge (+y) is well away from the body, the hinge edge (-y) on it
-            free = dist_to(body, transform_points(p.T_op, np.array([[0, sy / 2, 0]])))[0]
-            hinge = dist_to(body, transform_points(p.T_op, np.array([[0, -sy / 2, -sz / 2]])))[0]
+            free = body(transform_points(p.T_op, np.array([[0, sy / 2, 0]])))[0]
+            hinge = body(transform_points(p.T_op, np.array([[0, -sy / 2, -sz / 2]])))[0]
             # (opened >= 15 deg: the free edge is >= sy sin(15 deg) = 0.26 sy out)
             assert hinge < 0.003 and free > 0.2 * sy, (sc.name, hinge, free)
 
@@ -261,13 +261,13 @@ def test_depth_agrees_with_the_true_geometry(capture):
     obj = trimesh.load(out / ob["mesh"], process=False)
     obj.apply_transform(np.array(ob["T_wo"]))
     table, _ = table_meshes(SMALL)
-    near = scene_of(trimesh.util.concatenate([obj, table]))
+    near = SurfaceDistance(trimesh.util.concatenate([obj, table]))
     cam = s.depth_camera
     for i in range(len(s)):
         d = s.read_depth_m(i)
         p_c, _ = cam.back_project(d)
         keep = p_c[:, 2] < 1.2  # the object and table (the floor is past 1.2 m)
-        dist = dist_to(near, transform_points(np.array(gt["T_wc"][i]), p_c[keep]))
+        dist = near(transform_points(np.array(gt["T_wc"][i]), p_c[keep]))
         assert keep.sum() > 0.3 * d.size
         # noise std at 0.5-1.2 m is 1.2-2.3 mm (x up to 4 when oblique); flying pixels are a few %
         assert np.median(dist) < 0.002, np.median(dist)

@@ -16,7 +16,7 @@ from core.config import load_config
 from core.errors import ToolkitError
 from core.formats import Session
 from core.se3 import inv_T, is_rigid, transform_points
-from mesh_distance import dist_to, scene_of
+from gt_tools.register import SurfaceDistance
 
 IN_SITU = SynthConfig(resolution_scale=0.25, setting="in-situ")  # 256x192 depth: 6 frames in ~2 s
 FRAMES, SEED = 6, 3
@@ -99,7 +99,7 @@ def test_floor_and_wall_are_seen_and_there_is_no_table(capture):
     ob = s.ground_truth["objects"][0]
     obj = trimesh.load(out / ob["mesh"], process=False)
     obj.apply_transform(np.array(ob["T_wo"]))
-    near_obj = scene_of(obj)
+    near_obj = SurfaceDistance(obj)
     # 3 cm: noise at up to 3.5 m is <= 6 mm (x4 oblique at worst), flying pixels at depth edges lie
     # between surfaces and are the few unexplained ones; a table top would be a whole plane far off
     tol = 0.03
@@ -110,7 +110,7 @@ def test_floor_and_wall_are_seen_and_there_is_no_table(capture):
         p, z, pix = world_points(s, i)
         on_floor = np.abs(p[:, 2]) < tol
         on_wall = np.abs(p @ n - d) < tol
-        on_obj = dist_to(near_obj, p) < tol
+        on_obj = near_obj(p) < tol
         assert np.mean(on_floor | on_wall | on_obj) > 0.97, i
         assert np.mean(p[:, 2] < -tol) < 0.005 and np.mean(p @ n - d < -tol) < 0.005, i  # nothing under or behind
         floor_n += (on_floor & ~on_obj).sum()
@@ -130,11 +130,11 @@ def test_object_depth_matches_the_scaled_reference_at_the_true_poses(capture):
     ob = s.ground_truth["objects"][0]
     T_wo = np.array(ob["T_wo"])
     ref = trimesh.load(out / ob["mesh"], process=False)
-    near = scene_of(ref)
+    near = SurfaceDistance(ref)
     unscaled = ref.copy()
     unscaled.apply_scale(1 / s.data["synthetic"]["object_scale"])
-    near_unscaled = scene_of(unscaled)
-    parts = {k: (scene_of(trimesh.load(out / "reference" / "parts" / f"{p['name']}.ply", process=False)),
+    near_unscaled = SurfaceDistance(unscaled)
+    parts = {k: (SurfaceDistance(trimesh.load(out / "reference" / "parts" / f"{p['name']}.ply", process=False)),
                  np.array(p["T_op"])) for k, p in enumerate(ob["parts"])}
     cam = s.depth_camera
     checked_parts = set()
@@ -144,7 +144,7 @@ def test_object_depth_matches_the_scaled_reference_at_the_true_poses(capture):
         d = np.where(inner, s.read_depth_m(i), 0)
         p_c, pix = cam.back_project(d)
         p_o = transform_points(inv_T(T_wo) @ np.array(s.ground_truth["T_wc"][i]), p_c)
-        dist = dist_to(near, p_o)
+        dist = near(p_o)
         # Tolerance: the model's range noise std at each pixel's depth, sigma(z) = 0.5 mm + 1.5 mm/m
         # (1.8-3.5 mm at these 0.9-2 m). The point-to-surface distance is the depth error times
         # cos(incidence) x |ray| (<= 1.1), and the oblique-incidence gain 1 + 0.5 (1/cos - 1) times
@@ -154,13 +154,13 @@ def test_object_depth_matches_the_scaled_reference_at_the_true_poses(capture):
         assert len(dist) > 500, i
         assert np.median(dist / sig) < 1.2, (i, np.median(dist / sig))
         assert np.mean(dist < 4 * sig + 0.001) > 0.95, (i, np.mean(dist < 4 * sig + 0.001))
-        assert np.median(dist_to(near_unscaled, p_o)) > 0.02  # the truth is the scaled mesh
+        assert np.median(near_unscaled(p_o)) > 0.02  # the truth is the scaled mesh
         k_img = ids[pix[:, 1], pix[:, 0]].astype(int) - ID_PART0
         for k, (part_sc, T_op) in parts.items():
             on = k_img == k
             if on.sum() < 20:
                 continue
-            dk = dist_to(part_sc, transform_points(inv_T(T_op), p_o[on]))
+            dk = part_sc(transform_points(inv_T(T_op), p_o[on]))
             assert np.median(dk / sig[on]) < 1.5, (i, ob["parts"][k]["name"], np.median(dk))
             checked_parts.add(k)
     assert {k for k, p in enumerate(ob["parts"]) if p["class"] == "slider_drawer"} <= checked_parts
