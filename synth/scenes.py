@@ -15,7 +15,7 @@ from core.errors import ToolkitError
 from core.se3 import make_T, rot_axis_angle
 from . import parts as P
 from . import shapes as S
-from .parts import FAMILIES, SynthPart
+from .parts import ALL_FAMILIES, FAMILIES, SynthPart
 
 SCENE_NAMES = ("drawer_cabinet", "storage_box", "laptop", "bucket", "button_panel")
 # in-situ (SynthConfig.setting): the scenes that stand on a floor against a wall, and their default
@@ -71,13 +71,13 @@ def _handle(rng, name, cls, family, T_ob, rgb, max_len_m=0.15) -> SynthPart:
 
 # ---- drawer cabinet ------------------------------------------------------------------------
 
-def drawer_cabinet(rng) -> SynthScene:
+def drawer_cabinet(rng, families=FAMILIES) -> SynthScene:
     W, D, H = rng.uniform(0.30, 0.45), rng.uniform(0.28, 0.40), rng.uniform(0.30, 0.45)
     t, plinth = rng.uniform(0.015, 0.02), rng.uniform(0.02, 0.04)
     n = int(rng.integers(2, 4))
-    fam = pick(rng, FAMILIES["slider_drawer"])
+    fam = pick(rng, families["slider_drawer"])
     h_cls = pick(rng, ("line_fixed_handle", "round_fixed_handle"))
-    h_fam = pick(rng, FAMILIES[h_cls])
+    h_fam = pick(rng, families[h_cls])
     body_rgb = pick(rng, WOODS + PAINTS)
     front_rgb, handle_rgb = jitter(rng, body_rgb, 0.06), pick(rng, METALS)
     body = [S.box_between([-D / 2 + 0.02, -W / 2 + 0.02, 0], [D / 2 - 0.03, W / 2 - 0.02, plinth]),
@@ -97,13 +97,13 @@ def drawer_cabinet(rng) -> SynthScene:
     for k in range(n):
         zc = z_lo + k * pitch + bh / 2
         ft = rng.uniform(0.015, 0.02)
-        if fam == "inset_front":
+        if P.DRAWER_MOUNT[fam] == "inset":
             fw, fh, x_face = bw - 0.004, bh - 0.004, D / 2
         else:
             fw, fh, x_face = W - 0.004, pitch - 0.004, D / 2 + ft
-        depth = D - t - 0.015 - (x_face - D / 2 if fam == "overlay_front" else ft)
+        depth = D - t - 0.015 - (x_face - D / 2 if P.DRAWER_MOUNT[fam] == "overlay" else ft)
         T_ob = make_T(None, [x_face, 0.0, zc])  # canonical drawer axes = object axes
-        meshes = P.drawer(fw, fh, ft, bw - 0.006, -bh / 2 + 0.003, depth, 0.6 * bh)
+        meshes = P.drawer(fw, fh, ft, bw - 0.006, -bh / 2 + 0.003, depth, 0.6 * bh, fam)
         drawer = P.finish_part(f"drawer_{k}", "slider_drawer", fam, meshes, T_ob, front_rgb)
         T_handle = frame(EY, EX, [x_face, 0.0, zc])  # bar along y, outward = +x
         handle = _handle(rng, f"handle_{k}", h_cls, h_fam, T_handle, handle_rgb, max_len_m=0.6 * fw)
@@ -116,7 +116,7 @@ def drawer_cabinet(rng) -> SynthScene:
 
 # ---- storage box with a hinged door ---------------------------------------------------------
 
-def storage_box(rng) -> SynthScene:
+def storage_box(rng, families=FAMILIES) -> SynthScene:
     W, D, Hb = rng.uniform(0.30, 0.45), rng.uniform(0.25, 0.35), rng.uniform(0.20, 0.35)
     t, foot = rng.uniform(0.012, 0.018), rng.uniform(0.008, 0.015)
     body_rgb = pick(rng, PAINTS + WOODS)
@@ -133,7 +133,7 @@ def storage_box(rng) -> SynthScene:
     feet = [S.cylinder(0.012, [sx * (D / 2 - 0.03), sy * (W / 2 - 0.03), 0], [sx * (D / 2 - 0.03), sy * (W / 2 - 0.03), foot + 1e-4])
             for sx in (-1, 1) for sy in (-1, 1)]
     body = S.coloured(shell, body_rgb) + S.coloured(feet, (0.1, 0.1, 0.1))
-    fam = pick(rng, FAMILIES["hinge_door"])
+    fam = pick(rng, families["hinge_door"])
     th = rng.uniform(0.012, 0.02)
     sx, sy = Hb - 0.004, W - 0.004
     hinge_plus_y = rng.uniform() < 0.5  # hinge edge (canonical -y) on the object's +y or -y side
@@ -141,7 +141,7 @@ def storage_box(rng) -> SynthScene:
     T_door_b = frame(x_axis, EX, [D / 2 + th / 2, 0.0, z0 + Hb / 2])  # slab centre, outward = +x
     door = P.finish_part("door", "hinge_door", fam, P.door_panel(sx, sy, th, fam), T_door_b, door_rgb)
     h_cls = pick(rng, ("line_fixed_handle", "round_fixed_handle"))
-    h_fam = pick(rng, FAMILIES[h_cls])
+    h_fam = pick(rng, families[h_cls])
     # handle near the free edge (+y of the door), on the outer face, bar along the door's x
     T_handle = T_door_b @ make_T(None, [0.0, sy / 2 - rng.uniform(0.035, 0.05), th / 2])
     handle = _handle(rng, "door_handle", h_cls, h_fam, T_handle, handle_rgb, max_len_m=0.5 * sx)
@@ -153,12 +153,12 @@ def storage_box(rng) -> SynthScene:
 
 # ---- laptop ----------------------------------------------------------------------------------
 
-def laptop(rng) -> SynthScene:
+def laptop(rng, families=FAMILIES) -> SynthScene:
     W, D = rng.uniform(0.30, 0.36), rng.uniform(0.20, 0.25)
     bt, lt = rng.uniform(0.014, 0.02), rng.uniform(0.005, 0.009)
-    fam = pick(rng, FAMILIES["hinge_lid"])
+    fam = pick(rng, families["hinge_lid"])
     shell_rgb = pick(rng, ((0.75, 0.76, 0.78), (0.35, 0.36, 0.38), (0.14, 0.14, 0.15), (0.80, 0.72, 0.62)))
-    base = P.lid_slab(D, W, bt, fam)[0].apply_translation([0, 0, bt / 2])
+    base = P.laptop_base(D, W, bt, fam).apply_translation([0, 0, bt / 2])
     deck = [S.box_between([-D / 2 + 0.025, -0.42 * W, bt - 5e-4], [-D / 2 + 0.025 + 0.45 * D, 0.42 * W, bt + 2e-4])]
     keys = []
     kx0, kx1, ky = -D / 2 + 0.03, -D / 2 + 0.02 + 0.45 * D, 0.40 * W
@@ -178,7 +178,7 @@ def laptop(rng) -> SynthScene:
     lid_meshes += S.coloured(screen, (0.04, 0.04, 0.06))
     lid = P.finish_part("lid", "hinge_lid", fam, lid_meshes, T_lid_b, None)
     P.move_part(lid, P.hinge_motion(lid, np.radians(rng.uniform(95, 130))))
-    b_fam = pick(rng, FAMILIES["slider_button"])
+    b_fam = pick(rng, families["slider_button"])
     T_btn = frame(EY, EZ, [-D / 2 + 0.0125, W / 2 - 0.03, bt])
     btn = P.finish_part("power_button", "slider_button", b_fam, P.button(rng, b_fam, max_size_m=0.014), T_btn,
                         pick(rng, ((0.1, 0.1, 0.1), (0.85, 0.85, 0.85), jitter(rng, shell_rgb, 0.1))))
@@ -187,7 +187,7 @@ def laptop(rng) -> SynthScene:
 
 # ---- bucket with lid and carry handle ---------------------------------------------------------
 
-def bucket(rng) -> SynthScene:
+def bucket(rng, families=FAMILIES) -> SynthScene:
     rb = rng.uniform(0.08, 0.12)
     rt, H = rb * rng.uniform(1.08, 1.25), rng.uniform(0.14, 0.26)
     rgb = pick(rng, PLASTICS)
@@ -198,16 +198,16 @@ def bucket(rng) -> SynthScene:
     body = S.coloured([S.frustum(rb, rt, 0.0, H), S.cylinder(rt + 0.006, [0, 0, H - 0.012], [0, 0, H])], rgb)
     body += S.coloured([S.cylinder(0.007, [0, s * (r_wall - 0.002), zp], [0, s * (half_span + 0.004), zp]) for s in (-1, 1)],
                        jitter(rng, rgb, 0.1))
-    lid_fam = pick(rng, FAMILIES["slider_lid"])
+    lid_fam = pick(rng, families["slider_lid"])
     lift = 0.0 if rng.uniform() < 0.4 else rng.uniform(0.005, 0.025)
     lid_meshes = P.pot_lid(rt + 0.008, lid_fam, rng)
     lid_top = S.concat(lid_meshes).bounds[1, 2]
     lid = P.finish_part("lid", "slider_lid", lid_fam, lid_meshes, make_T(None, [0, 0, H + lift]), lid_rgb)
-    k_fam = pick(rng, FAMILIES["round_fixed_handle"])
+    k_fam = pick(rng, families["round_fixed_handle"])
     knob = P.finish_part("lid_knob", "round_fixed_handle", k_fam, P.round_handle(rng, k_fam),
                          make_T(None, [0, 0, H + lift + lid_top - 1e-4]), jitter(rng, lid_rgb, 0.15))
     knob_top = knob.T_op[2, 3] + knob.size_m[2] / 2
-    b_fam = pick(rng, FAMILIES["hinge_handle"])
+    b_fam = pick(rng, families["hinge_handle"])
     height = max(half_span * rng.uniform(1.25, 1.6), knob_top - zp + 0.03)  # clears the lid and its knob
     T_bail = frame(EY, EZ, [0, 0, zp])  # bar along the pivot axis (y_o), outward = up
     bail = P.finish_part("carry_handle", "hinge_handle", b_fam, P.bail(half_span, height, b_fam, rng), T_bail,
@@ -219,7 +219,7 @@ def bucket(rng) -> SynthScene:
 
 # ---- panel with buttons and knobs -------------------------------------------------------------
 
-def button_panel(rng) -> SynthScene:
+def button_panel(rng, families=FAMILIES) -> SynthScene:
     W, D = rng.uniform(0.20, 0.32), rng.uniform(0.12, 0.20)
     Hf = rng.uniform(0.03, 0.05)
     Hb = Hf + rng.uniform(0.02, 0.06)
@@ -245,20 +245,20 @@ def button_panel(rng) -> SynthScene:
     cw, ch = (a_split + W / 2 - 0.02) / cols, 0.5 * L / rows
     for i in range(rows):
         for j in range(cols):
-            fam = pick(rng, FAMILIES["slider_button"])
+            fam = pick(rng, families["slider_button"])
             a, b = -W / 2 + 0.01 + (j + 0.5) * cw, 0.08 * L + (i + 0.5) * ch
             meshes = P.button(rng, fam, max_size_m=0.7 * min(cw, ch))
             parts.append(P.finish_part(f"button_{len(parts)}", "slider_button", fam, meshes,
                                        frame(EY, n, on_slope(a, b)), pick(rng, PLASTICS + ((0.1, 0.1, 0.1),))))
     nk = int(rng.integers(1, 3))
     for k in range(nk):
-        fam = pick(rng, FAMILIES["hinge_knob"])
+        fam = pick(rng, families["hinge_knob"])
         meshes = P.knob(rng, fam)
         a, b = (a_split + W / 2) / 2, (k + 0.5) * L / nk
         T = frame(EY, n, on_slope(a, b)) @ make_T(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)))
         parts.append(P.finish_part(f"knob_{k}", "hinge_knob", fam, meshes, T, pick(rng, METALS[:2])))
     if rng.uniform() < 0.5:  # one button on the front face
-        fam = pick(rng, FAMILIES["slider_button"])
+        fam = pick(rng, families["slider_button"])
         parts.append(P.finish_part(f"button_{len(parts)}", "slider_button", fam,
                                    P.button(rng, fam, max_size_m=0.6 * Hf), frame(EY, EX, [D / 2, 0.3 * W, Hf / 2]),
                                    pick(rng, PLASTICS)))
@@ -286,8 +286,28 @@ def scale_scene(scene: SynthScene, factor: float) -> SynthScene:
     return SynthScene(scene.name, scaled(scene.object_mesh), scene.face_part.copy(), parts, scene.host)
 
 
-def build_scene(name: str, rng: np.random.Generator) -> SynthScene:
-    """Build scene ``name`` (one of SCENE_NAMES) with sizes, shapes and articulation from ``rng``."""
+def resolve_families(families) -> dict:
+    """The shape families each class draws from: FAMILIES for None, else ``families`` (class ->
+    family names, a subset of ALL_FAMILIES) over FAMILIES for the classes it leaves out."""
+    if families is None:
+        return FAMILIES
+    out = dict(FAMILIES)
+    for cls, names in families.items():
+        if cls not in ALL_FAMILIES:
+            raise ToolkitError(f"unknown GAPart class {cls!r} in families; valid classes: {', '.join(ALL_FAMILIES)}")
+        names = (names,) if isinstance(names, str) else tuple(names)
+        bad = [f for f in names if f not in ALL_FAMILIES[cls]] or ([] if names else [None])
+        if bad:
+            what = "no shape family" if bad[0] is None else f"unknown shape family {bad[0]!r}"
+            raise ToolkitError(f"{what} for GAPart class {cls}; choose from: {', '.join(ALL_FAMILIES[cls])}")
+        out[cls] = names
+    return out
+
+
+def build_scene(name: str, rng: np.random.Generator, families=None) -> SynthScene:
+    """Build scene ``name`` (one of SCENE_NAMES) with sizes, shapes and articulation from ``rng``.
+    ``families``: None draws from FAMILIES (the default scenes); a dict like ALL_FAMILIES (class ->
+    tuple of family names, classes left out keep FAMILIES) draws each part's shape from it instead."""
     if name not in BUILDERS:
         raise ToolkitError(f"unknown synthetic scene {name!r}; choose one of: {', '.join(SCENE_NAMES)}")
-    return BUILDERS[name](rng)
+    return BUILDERS[name](rng, resolve_families(families))

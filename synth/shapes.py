@@ -61,6 +61,39 @@ def spherical_cap(radius: float, height: float, z0: float, sections: int = SECTI
     return hull(np.vstack(pts))
 
 
+def lathe(r, z, sections: int = SECTIONS) -> trimesh.Trimesh:
+    """Solid of revolution about the z axis: the profile (r[k], z[k]) (r >= 0, walked from the bottom
+    outwards, up and back in, without crossing itself) swept around z; an open end (r > 0) is closed
+    by a flat disc on the axis. Unlike ``hull`` it keeps grooves, steps and waists."""
+    r, z = np.asarray(r, float), np.asarray(z, float)
+    r = np.where(r < 1e-9, 0.0, r)  # sin(pi) is 1e-16, not 0: that end is a pole
+    if r[0] > 0:
+        r, z = np.r_[0.0, r], np.r_[z[0], z]
+    if r[-1] > 0:
+        r, z = np.r_[r, 0.0], np.r_[z, z[-1]]
+    a = np.linspace(0, 2 * np.pi, sections, endpoint=False)  # a vertex at 0 and 90 deg: equal x, y extents
+    ring = np.stack([np.cos(a), np.sin(a)], 1)
+    verts = [[0.0, 0.0, z[0]]] + [[*(ring[j] * r[k]), z[k]] for k in range(1, len(r) - 1) for j in range(sections)]
+    verts.append([0.0, 0.0, z[-1]])
+    top = len(verts) - 1
+    j, j1 = np.arange(sections), (np.arange(sections) + 1) % sections
+
+    def idx(k):  # vertex ids of profile point k: a ring, or the pole at either end
+        if k in (0, len(r) - 1):
+            return np.full(sections, 0 if k == 0 else top)
+        return 1 + (k - 1) * sections + j
+
+    faces = []
+    for k in range(len(r) - 1):  # the band between profile points k and k + 1, wound outwards
+        lo, hi = idx(k), idx(k + 1)
+        lo1, hi1 = lo[j1], hi[j1]
+        if k > 0:
+            faces.append(np.stack([lo, lo1, hi1], 1))
+        if k < len(r) - 2:
+            faces.append(np.stack([lo, hi1, hi], 1))
+    return trimesh.Trimesh(np.array(verts), np.vstack(faces))
+
+
 def hull(pts) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(np.asarray(pts, float))
 
