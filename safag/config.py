@@ -40,7 +40,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_axis_steps: int = 300             # axis classes: try x, y, z and keep the best this long
     w_trans: float = 1.0
-    w_wta: float = 1.0                       # min-over-candidates loss (keeps K hypotheses alive)
+    w_cand: float = 1.0                      # the K candidates' loss (candidate_loss)
+    candidate_loss: str = "mean"             # "mean" over K of each one's symmetric loss (the paper's) or "min" (winner-takes-all)
+    rot_distance: str = "angle"              # "angle" in radians (the paper's) or "chordal" (1 - cos) / 2
     w_score: float = 0.1                     # candidate-score cross-entropy towards the best one
     w_expect: float = 1.0                    # score-weighted expected candidate loss (trains the scores)
     w_div: float = 0.05                      # candidate diversity

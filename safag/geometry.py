@@ -82,6 +82,21 @@ def rot_dist(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     return ((3.0 - tr) / 4.0).clamp(min=0.0)
 
 
+def rot_angle(R_a: torch.Tensor, R_b: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """The angle (radians, [0, pi]) between (..., 3, 3) rotations, as atan2(sin, cos) of their
+    relative rotation: its pull stays 1 per radian down to zero, where (1 - cos) / 2 fades (its slope
+    is sin / 2). ``eps`` keeps the sine's square root differentiable at the identity (an offset of
+    sqrt(eps) = 1e-6 rad there)."""
+    R = R_a.transpose(-1, -2) @ R_b
+    cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    sin = torch.sqrt((w * w).sum(-1) / 4 + eps)
+    return torch.atan2(sin, cos)
+
+
+ROT_DISTANCES = {"chordal": rot_dist, "angle": rot_angle}
+
+
 def rot_angle_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     tr = (R_a * R_b).sum(dim=(-1, -2))
     return torch.rad2deg(torch.arccos(((tr - 1) / 2).clamp(-1.0, 1.0)))

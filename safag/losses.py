@@ -1,16 +1,22 @@
 """SAFAG's annotation-free symmetry losses. Only the class's symmetry type (none / axis / mirror)
 is given; never its axis or planes.
 
-Distances are d(R_a, R_b) = (1 - cos angle) / 2 in [0, 1]. The soft minimum over a set of
-equivalent truths {R_gt Q_e} with weights m_e is S = -1/beta log sum_e m_e exp(-beta d_e).
+A distance d(R_a, R_b) between rotations is either the angle in radians (``"angle"``, the paper's)
+or (1 - cos angle) / 2 in [0, 1] (``"chordal"``, the first checkpoints'; its pull fades near zero).
+The soft minimum over a set of equivalent truths {R_gt Q_e} with weights m_e is
+S = -1/beta log sum_e m_e exp(-beta d_e).
 
 Decision (the paper leaves it open): each symmetric loss is S(R_pred) - S(R_gt), the soft minimum
 measured relative to its value at the truth. For the N_eq rotations about an axis the multiset of
-distances from any equivalent pose is the same (a cyclic group), so the loss is exactly 0 at every
-one of the N_eq equivalent poses (and ~0 for any rotation about the axis, the continuous symmetry),
-and positive away from them; the plain soft minimum would carry a constant negative bias that
-depends on beta and N_eq. For mirror classes the weights m_e are the plane-pair scores, so an
-equivalent pose costs -1/beta log m_e: zero exactly when that plane pair is a perfect mirror pair.
+distances from any equivalent pose is the same (a cyclic group; both distances depend on the angle
+alone), so the loss is exactly 0 at every one of the N_eq equivalent poses (and ~0 for any rotation
+about the axis, the continuous symmetry), and positive away from them; the plain soft minimum would
+carry a constant negative bias that depends on beta and N_eq. For mirror classes the weights m_e are
+the plane-pair scores, so an equivalent pose costs -1/beta log m_e: zero exactly when that plane pair
+is a perfect mirror pair.
+
+The K candidates' term (``TrainConfig.candidate_loss``): ``"mean"``, the mean over the candidates of
+each one's symmetric loss (the paper and its code); ``"min"``, winner-takes-all over K.
 """
 from __future__ import annotations
 
@@ -19,7 +25,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from .geometry import axis_angle_R, rot_dist
+from .geometry import ROT_DISTANCES, axis_angle_R, rot_dist
 
 AXES = torch.eye(3)
 
@@ -36,19 +42,19 @@ def axis_equivalents(n_p: torch.Tensor, n_eq: int) -> torch.Tensor:
     return axis_angle_R(n_p[:, None].expand(-1, n_eq, -1), ang[None].expand(n_p.shape[0], -1))
 
 
-def _rel_dists(R_pred: torch.Tensor, R_eq: torch.Tensor) -> torch.Tensor:
+def _rel_dists(R_pred: torch.Tensor, R_eq: torch.Tensor, dist=rot_dist) -> torch.Tensor:
     """R_pred (B, [K,] 3, 3) against R_eq (B, E, 3, 3) -> (B, [K,] E)."""
     if R_pred.dim() == 4:
-        return rot_dist(R_pred[:, :, None], R_eq[:, None])
-    return rot_dist(R_pred[:, None], R_eq)
+        return dist(R_pred[:, :, None], R_eq[:, None])
+    return dist(R_pred[:, None], R_eq)
 
 
-def axis_loss(R_pred, R_gt, n_p, n_eq: int = 36, beta: float = 10.0) -> torch.Tensor:
+def axis_loss(R_pred, R_gt, n_p, n_eq: int = 36, beta: float = 10.0, dist=rot_dist) -> torch.Tensor:
     """Axis classes. R_pred (B,[K,]3,3), R_gt (B,3,3), n_p (B,3) the predicted axis in the part
-    frame. Returns (B,[K])."""
+    frame; ``dist`` a distance of ROT_DISTANCES. Returns (B,[K])."""
     R_eq = R_gt[:, None] @ axis_equivalents(n_p, n_eq)
-    ref = soft_min(rot_dist(R_gt[:, None], R_eq), beta)  # constant: depends only on the angles
-    s = soft_min(_rel_dists(R_pred, R_eq), beta)
+    ref = soft_min(dist(R_gt[:, None], R_eq), beta)  # constant: depends only on the angles
+    s = soft_min(_rel_dists(R_pred, R_eq, dist), beta)
     return s - (ref[:, None] if s.dim() == 2 else ref)
 
 
@@ -59,7 +65,7 @@ def mirror_axes(n1: torch.Tensor, n2: torch.Tensor) -> torch.Tensor:
     return torch.stack([n1, n2, torch.cross(n1, n2, dim=-1)], dim=-1)
 
 
-def mirror_loss(R_pred, R_gt, normals, pair_scores, beta: float = 10.0) -> torch.Tensor:
+def mirror_loss(R_pred, R_gt, normals, pair_scores, beta: float = 10.0, dist=rot_dist) -> torch.Tensor:
     """Mirror classes. normals (B,3,3) columns n1 n2 n3 (part frame); pair_scores (B,3) in (0, 1]:
     the score of the plane pair whose composition rotates about column k. Equivalents: identity
     (weight 1) and pi about each n_k (weight pair_scores[:, k]). Returns (B,[K])."""
@@ -68,15 +74,15 @@ def mirror_loss(R_pred, R_gt, normals, pair_scores, beta: float = 10.0) -> torch
                    axis_angle_R(normals.transpose(1, 2), torch.full((B, 3), math.pi, dtype=R_gt.dtype, device=R_gt.device))], 1)
     R_eq = R_gt[:, None] @ Q
     log_w = torch.cat([torch.zeros(B, 1, dtype=R_gt.dtype, device=R_gt.device), torch.log(pair_scores.clamp(min=1e-6))], 1)
-    ref = soft_min(rot_dist(R_gt[:, None], R_eq), beta, log_w)
-    d = _rel_dists(R_pred, R_eq)
+    ref = soft_min(dist(R_gt[:, None], R_eq), beta, log_w)
+    d = _rel_dists(R_pred, R_eq, dist)
     s = soft_min(d, beta, log_w[:, None] if d.dim() == 3 else log_w)
     return s - (ref[:, None] if s.dim() == 2 else ref)
 
 
-def plain_loss(R_pred, R_gt) -> torch.Tensor:
+def plain_loss(R_pred, R_gt, dist=rot_dist) -> torch.Tensor:
     """Asymmetric classes (and the no-symmetry ablation): the plain distance. (B,[K])."""
-    return rot_dist(R_pred, R_gt[:, None] if R_pred.dim() == 4 else R_gt)
+    return dist(R_pred, R_gt[:, None] if R_pred.dim() == 4 else R_gt)
 
 
 def mirror_chamfer(pts_p: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
@@ -98,25 +104,38 @@ def pair_scores_from_chamfer(ch: torch.Tensor, tau: float) -> torch.Tensor:
     return torch.stack([s[:, 1] * s[:, 2], s[:, 0] * s[:, 2], s[:, 0] * s[:, 1]], dim=-1)
 
 
-def warmup_best_axis(R_pred, R_gt, cfg) -> torch.Tensor:
+def warmup_best_axis(R_pred, R_gt, cfg, dist=rot_dist) -> torch.Tensor:
     """Warm-up for axis classes: try x, y and z as the axis and keep the best. (B,) index."""
     B = R_gt.shape[0]
-    per_axis = torch.stack([axis_loss(R_pred, R_gt, AXES[k].to(R_gt).expand(B, 3), cfg.n_eq, cfg.beta)
+    per_axis = torch.stack([axis_loss(R_pred, R_gt, AXES[k].to(R_gt).expand(B, 3), cfg.n_eq, cfg.beta, dist)
                             for k in range(3)], dim=-1)
     return per_axis.argmin(-1)
 
 
-def symmetric_rotation_loss(R_pred, R_gt, sym, axis_n, normals, pair_scores, cfg) -> torch.Tensor:
+def symmetric_rotation_loss(R_pred, R_gt, sym, axis_n, normals, pair_scores, cfg, dist=rot_dist) -> torch.Tensor:
     """Rotation loss by symmetry type ``sym`` (B,) (0 none, 1 axis, 2 mirror): R_pred (B,3,3) or
     candidates (B,K,3,3); axis_n (B,3) the axis used for axis classes (learned, or the warm-up's
     pick); normals (B,3,3) and pair_scores (B,3) for mirror classes. -> (B,) or (B,K)."""
-    plain = plain_loss(R_pred, R_gt)
+    plain = plain_loss(R_pred, R_gt, dist)
     if not cfg.symmetry_aware:
         return plain
-    ax = axis_loss(R_pred, R_gt, axis_n, cfg.n_eq, cfg.beta)
-    mi = mirror_loss(R_pred, R_gt, normals, pair_scores, cfg.beta)
+    ax = axis_loss(R_pred, R_gt, axis_n, cfg.n_eq, cfg.beta, dist)
+    mi = mirror_loss(R_pred, R_gt, normals, pair_scores, cfg.beta, dist)
     s = sym.view(-1, *([1] * (plain.dim() - 1)))
     return torch.where(s == 1, ax, torch.where(s == 2, mi, plain))
+
+
+CANDIDATE_LOSSES = ("mean", "min")
+
+
+def candidate_term(l_cand: torch.Tensor, kind: str) -> torch.Tensor:
+    """The K candidates' symmetric losses (B, K) -> (B,): their mean (the paper's) or their minimum
+    (winner-takes-all)."""
+    if kind == "mean":
+        return l_cand.mean(dim=1)
+    if kind == "min":
+        return l_cand.min(dim=1).values
+    raise ValueError(f"candidate_loss {kind!r}: choose one of {CANDIDATE_LOSSES}")
 
 
 def diversity_loss(q: torch.Tensor) -> torch.Tensor:
@@ -152,15 +171,17 @@ def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int, batc
     normals = mirror_axes(out["n1"], out["n2"])
     ch = mirror_chamfer(pts_p, normals)
     pairs = pair_scores_from_chamfer(ch, cfg.chamfer_tau)
+    dist = ROT_DISTANCES[tcfg.rot_distance]
     warm = cfg.symmetry_aware and step < tcfg.warmup_axis_steps
     if warm:
-        best_axis = warmup_best_axis(out["R_cp"].detach(), R_gt, cfg)
+        best_axis = warmup_best_axis(out["R_cp"].detach(), R_gt, cfg, dist)
         axis_n = AXES.to(R_gt)[best_axis]
     else:
         axis_n = out["axis_pi"]
-    l_rot = symmetric_rotation_loss(out["R_cp"], R_gt, sym, axis_n, normals, pairs, cfg)
-    l_cand = symmetric_rotation_loss(out["R_cand"], R_gt, sym, axis_n, normals, pairs, cfg)
-    l_wta, best = l_cand.min(dim=1)
+    l_rot = symmetric_rotation_loss(out["R_cp"], R_gt, sym, axis_n, normals, pairs, cfg, dist)
+    l_cand = symmetric_rotation_loss(out["R_cand"], R_gt, sym, axis_n, normals, pairs, cfg, dist)
+    l_min, best = l_cand.min(dim=1)
+    l_cands = candidate_term(l_cand, tcfg.candidate_loss)
     l_score = F.cross_entropy(out["scores"], best.detach())
     l_expect = (out["weights"] * l_cand.detach()).sum(1)  # the scores learn which candidates are good
     l_div = diversity_loss(out["q_raw"]).mean()
@@ -174,9 +195,9 @@ def total_loss(out: dict, pts_c, R_gt, t_gt, cls_idx, cfg, tcfg, step: int, batc
     l_axis = (F.cross_entropy(out["axis_logits"], best_axis, reduction="none") * is_axis).sum() / n_axis \
         if warm else torch.zeros((), device=R_gt.device)
     l_ch = (ch[:, :2].mean(-1) * is_mirror).sum() / n_mirror if cfg.symmetry_aware else torch.zeros((), device=R_gt.device)
-    loss = (l_rot.mean() + tcfg.w_wta * l_wta.mean() + tcfg.w_score * l_score + tcfg.w_expect * l_expect.mean()
+    loss = (l_rot.mean() + tcfg.w_cand * l_cands.mean() + tcfg.w_score * l_score + tcfg.w_expect * l_expect.mean()
             + tcfg.w_div * l_div
             + tcfg.w_trans * l_t.mean() + l_axis + tcfg.w_chamfer * l_ch)
-    parts = {k: float(v.detach().mean()) for k, v in (("loss", loss), ("rot", l_rot), ("wta", l_wta), ("score", l_score), ("expect", l_expect),
+    parts = {k: float(v.detach().mean()) for k, v in (("loss", loss), ("rot", l_rot), ("cand", l_cands), ("cand_min", l_min), ("score", l_score), ("expect", l_expect),
                                                      ("div", l_div), ("trans", l_t), ("axis", l_axis), ("chamfer", l_ch))}
     return loss, parts
