@@ -636,7 +636,7 @@ def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/
 @model_app.command("train")
 @user_errors
 def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoints, log)."),
-                data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Training set (.npz, `model data`)."),
+                data: Path = typer.Option(Path("runs/safag_data/train.npz"), help="Training set (.npz, `model data`)."),
                 config: Optional[Path] = typer.Option(None, help="JSON {\"model\": {...}, \"train\": {...}} overrides."),
                 steps: Optional[int] = typer.Option(None, help="Training steps (default: the config's)."),
                 device: str = typer.Option("cpu", help="cpu or cuda."),
@@ -674,13 +674,14 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
 @model_app.command("data")
 @user_errors
 def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder for the .npz sets."),
-               sets: Optional[List[str]] = typer.Option(None, "--set", help="train_seen, test_seen, test_unseen, test_seen_oblique, test_unseen_oblique, train_seen_oblique, probe_doors (default all)."),
+               sets: Optional[List[str]] = typer.Option(None, "--set", help="train, val_seen, val_unseen, test_seen, test_unseen, test_seen_oblique, test_unseen_oblique (default all)."),
                per_class: Optional[int] = typer.Option(None, help="Override samples per class (default: the fixed sets')."),
                seed: Optional[int] = typer.Option(None, help="Override the sets' seed."),
                max_view_deg: Optional[float] = typer.Option(None, help="Override the view range's upper end (deg off the part's outward axis)."),
                min_view_deg: Optional[float] = typer.Option(None, help="Override the view range's lower end."),
-               n_points: int = typer.Option(1024, help="Points stored per sample.")):
-    """Render the synthetic SAFAG training/test sets (fixed seeds) into .npz caches.
+               n_points: int = typer.Option(1024, help="Points stored per sample."),
+               workers: int = typer.Option(1, help="Processes rendering side by side (the sets are the same whatever the count).")):
+    """Render the synthetic SAFAG training, validation and test sets (fixed seeds) into .npz caches.
 
     Example: python cli.py model data --set test_unseen
     """
@@ -701,7 +702,7 @@ def model_data(out: Path = typer.Option(Path("runs/safag_data"), help="Folder fo
         classes, cfg = spec.classes or CLASS_NAMES, spec.data_config(n_points)  # a bad range fails here
         with tqdm(total=len(classes) * spec.per_class, desc=name, unit="sample") as bar:
             d = generate(spec.per_class, spec.split, spec.seed, cfg, classes=classes,
-                         progress=lambda k, tot: (setattr(bar, "n", k), bar.refresh()))
+                         progress=lambda k, tot: (setattr(bar, "n", k), bar.refresh()), workers=workers)
         save_npz(out / f"{name}.npz", d)
         typer.echo(f"{name}: {len(d['cls'])} samples -> {out / (name + '.npz')}")
 
@@ -726,22 +727,21 @@ def model_test(checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint 
 
     torch.set_num_threads(threads)
     res = evaluate.run(checkpoint, data, split, baseline=baseline, oblique=oblique)
-    typer.echo(evaluate.format_table(res["safag"], f"SAFAG, {split} split ({res['data']})"))
+    for key, name in evaluate.METHODS.items():
+        typer.echo(evaluate.format_table(res[key], f"{name}, {res['data']}") + "\n")
     if baseline:
-        typer.echo("")
         typer.echo(evaluate.format_table(res["obb_baseline"], "OBB baseline, same samples"))
     tp = res["throughput"]
     typer.echo("\nthroughput: " + ", ".join(f"{k.replace('_', ' ')}: {v['samples_per_s']:.1f} samples/s" for k, v in tp.items()))
-    if json_out:
-        table = {**res["safag"]["per_class"], "mean": res["safag"]["mean"]}
-        write_json_atomic(json_out, table)  # exactly the table: one row per class, plus "mean"
+    if json_out:  # per method exactly its table: one row per class, plus "mean"
+        write_json_atomic(json_out, {key: {**res[key]["per_class"], "mean": res[key]["mean"]} for key in evaluate.METHODS})
         typer.echo(f"wrote {json_out}")
 
 
 @model_app.command("calibrate")
 @user_errors
 def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpoint (rewritten in place unless --out)."),
-                    data: Path = typer.Option(Path("runs/safag_data/train_seen.npz"), help="Its training set (.npz)."),
+                    data: Path = typer.Option(Path("runs/safag_data/train.npz"), help="Its training set (.npz)."),
                     probe_data: Optional[Path] = typer.Option(None, help="Extra doors for the probe (default: probe_doors.npz beside --data, if there)."),
                     out: Optional[Path] = typer.Option(None, help="Write the calibrated checkpoint here instead.")):
     """Give a checkpoint the refiner's default settings and fit its hinge-side probe (safag/refine)
@@ -769,7 +769,7 @@ def model_release(run: Path = typer.Option(..., help="A finished `model train` r
 
     torch.set_num_threads(1)  # see `model test --threads`
     card = release.run(run, command=command)
-    s, u = card["tables"]["seen"]["safag"]["mean"], card["tables"]["unseen"]["safag"]["mean"]
+    s, u = card["tables"]["seen"]["network"]["mean"], card["tables"]["unseen"]["network"]["mean"]
     typer.echo(f"bundled {card['size_mb']:.1f} MB; mean rot err seen {s['rot_err_deg']:.2f} deg, unseen {u['rot_err_deg']:.2f} deg")
 
 

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.camera import PinholeCamera
-from core.errors import ShapeError
+from .camera import PinholeCamera
+from .errors import ShapeError
+
+# eval's defaults, which the model's training data copies (safag/data.py "label" segmentation)
+DEPTH_MARGIN_M = 0.01  # measured depth this far in front of or behind the label's box still belongs (noise)
+BOX_GROW_M = 0.003  # the box is grown by this for the pixel test (label and mask edges are not exact)
 
 
 def ray_box_depths(uv_px: np.ndarray, cam: PinholeCamera, T_cp: np.ndarray, half_m: np.ndarray):
@@ -32,7 +36,7 @@ def ray_box_depths(uv_px: np.ndarray, cam: PinholeCamera, T_cp: np.ndarray, half
 
 
 def part_points_from_mask(depth_m: np.ndarray, mask: np.ndarray, cam: PinholeCamera, T_cp: np.ndarray,
-                          size_m, depth_margin_m: float = 0.01, grow_m: float = 0.003) -> tuple[np.ndarray, np.ndarray]:
+                          size_m, depth_margin_m: float = DEPTH_MARGIN_M, grow_m: float = BOX_GROW_M) -> tuple[np.ndarray, np.ndarray]:
     """Points of the part in depth frame ``depth_m`` (H, W, metres, 0 = no reading).
 
     ``mask`` (H, W) bool: pixels of the part per its label. ``T_cp`` (4, 4) the label (part -> depth

@@ -22,14 +22,14 @@ from core.lock import writes_session
 from core.repeatable import repeatable
 
 from .scoring import is_flagged, label_uncertainty_summary, score_frames, summarize_scores, visible_frames
-from .segment import part_points_from_mask, sample_points
+from core.segment import BOX_GROW_M, DEPTH_MARGIN_M, part_points_from_mask, sample_points
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     n_points: int = 1024  # points per part sent to the model (the SAFAG/GAPartNet input size)
-    depth_margin_m: float = 0.01  # measured depth this far in front of or behind the label's box still belongs (noise)
-    box_grow_m: float = 0.003  # the box is grown by this for the pixel test (label and mask edges are not exact)
+    depth_margin_m: float = DEPTH_MARGIN_M  # measured depth this far in front of or behind the label's box still belongs (noise)
+    box_grow_m: float = BOX_GROW_M  # the box is grown by this for the pixel test (label and mask edges are not exact)
     min_points: int = 32  # fewer segmented points than this: the frame is skipped, not guessed at
     seed: int = 0  # point sampling
     batch_size: int = 32  # parts per model call

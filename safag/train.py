@@ -72,6 +72,14 @@ def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig 
         return _run(world, Path(out_dir), data_path, cfg, tcfg, resume, progress, time_limit_s, init)
 
 
+def saved_train_config(saved: dict) -> TrainConfig:
+    """A run's saved TrainConfig; one saved before the candidate and distance settings existed trained
+    winner-takes-all on the chordal distance (its weight was called w_wta)."""
+    old = {"candidate_loss": "min", "rot_distance": "chordal"} if "candidate_loss" not in saved else {}
+    saved = {("w_cand" if k == "w_wta" else k): v for k, v in saved.items()}
+    return TrainConfig(**{**old, **saved})
+
+
 def _starting_point(out: Path, cfg: SafagConfig, tcfg: TrainConfig, resume: bool, init) -> tuple:
     """What OUT/ (and ``init``) say the run starts from: (cfg, tcfg, training checkpoint or None,
     config.json or None, --init weights or None); a folder holding a run without ``resume`` is refused."""
@@ -81,7 +89,7 @@ def _starting_point(out: Path, cfg: SafagConfig, tcfg: TrainConfig, resume: bool
         ck = read_checkpoint(last)
         saved = json.loads((out / "config.json").read_text())
         cfg = saved_config(saved["model"])
-        tcfg = TrainConfig(**{**saved["train"], "steps": tcfg.steps})
+        tcfg = saved_train_config({**saved["train"], "steps": tcfg.steps})
     elif last.exists():
         raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
     init_sd = _init_weights(init, cfg) if init is not None and not resume else None
@@ -102,10 +110,15 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
     # modules the --init checkpoint predates start silenced (zero output) and may learn at a lower rate
     silenced = saved.get("silenced", []) if resume else [] if init_sd is None else \
         [n for n, sw in MODULE_SWITCH.items() if getattr(cfg, sw) and not any(k.startswith(n + ".") for k in init_sd)]
+    fingerprint = data_fingerprint(data)
+    if resume and saved.get("data_fingerprint", fingerprint) != fingerprint:
+        raise ToolkitError(f"{data_path}: not the training set this run started on (its fingerprint differs from "
+                           f"{out / 'config.json'}'s); regenerate it with the same code and seeds, or start a new --out")
     if world.main:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
                                                 "data": str(data_path), "n_samples": int(len(data["cls"])),
+                                                "data_fingerprint": fingerprint,
                                                 "init": None if init is None else str(init), "silenced": silenced})
     torch.manual_seed(tcfg.seed)
     model = SAFAG(cfg).to(device)
@@ -195,6 +208,16 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
     else:
         elapsed = elapsed0 + time.time() - t0
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
+
+
+def data_fingerprint(data: dict) -> str:
+    """sha256 of a training set's points, poses and classes: a resumed run must see the same samples."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for key in ("points", "T_cp", "cls"):
+        h.update(np.ascontiguousarray(data[key]).tobytes())
+    return h.hexdigest()
 
 
 def _probe_set(data_path, probe=None) -> dict | None:
@@ -312,4 +335,10 @@ def load_recipe(path=None, **train_overrides) -> tuple:
                           f"{path} [train]")
     if cfg.layer not in ("hypers3", "hs"):
         raise ToolkitError(f"{path}: model.layer must be 'hypers3' or 'hs', got {cfg.layer!r}")
+    from .geometry import ROT_DISTANCES
+    from .losses import CANDIDATE_LOSSES
+
+    for key, allowed in (("candidate_loss", CANDIDATE_LOSSES), ("rot_distance", tuple(ROT_DISTANCES))):
+        if getattr(tcfg, key) not in allowed:
+            raise ToolkitError(f"{path}: train.{key} must be one of {', '.join(allowed)}, got {getattr(tcfg, key)!r}")
     return cfg, tcfg

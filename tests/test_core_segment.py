@@ -1,11 +1,11 @@
-"""eval.segment: the label's mask checked against the measured depth, against the scene's truth."""
+"""core.segment: the label's mask checked against the measured depth, against the scene's truth."""
 import cv2
 import numpy as np
 import pytest
 
 from core.errors import ShapeError
 from core.formats import Session
-from eval.segment import part_points_from_mask, sample_points
+from core.segment import part_points_from_mask, sample_points
 from eval_scene import CAM_D, SIZE_M, make_session
 
 

@@ -6,7 +6,9 @@ from scipy.spatial.transform import Rotation
 
 from core.errors import ToolkitError
 from core.gapart import CLASS_NAMES
-from safag.data import SETS, UNSEEN_FAMILY, UNSEEN_HOST, DataConfig, generate, load_npz, outward_axis, save_npz, split_of
+from safag.data import (SETS, SPLITS, UNSEEN_FAMILY, UNSEEN_HOST, VAL_FAMILY, DataConfig, generate, load_npz,
+                        outward_axis, save_npz, split_of)
+from synth.parts import ALL_FAMILIES
 from safag.gapartnet import read_folder, read_sample, umeyama
 
 
@@ -53,7 +55,7 @@ def test_view_range_of_front_and_oblique_sets(seen):
 def test_wrong_truth_fails_the_box_check(seen):
     # the check above can fail: the same points against a pose rotated 90 degrees about x
     R90 = Rotation.from_euler("x", 90, degrees=True).as_matrix()
-    i = int(np.nonzero(seen["cls"] == CLASS_NAMES.index("line_fixed_handle"))[0][0])
+    i = int(np.nonzero(seen["cls"] == CLASS_NAMES.index("hinge_door"))[0][0])  # a flat slab: y and z differ most
     T = seen["T_cp"][i].copy()
     T[:3, :3] = T[:3, :3] @ R90
     q = (seen["points"][i] - T[:3, 3]) @ T[:3, :3]
@@ -64,9 +66,43 @@ def test_split_rules():
     assert split_of("hinge_door", UNSEEN_FAMILY["hinge_door"], "storage_box") == "unseen"
     assert split_of("slider_button", "cylinder", UNSEEN_HOST["slider_button"]) == "unseen"
     assert split_of("slider_button", "cylinder", "panel") == "seen"
-    un = generate(1, "unseen", seed=3, cfg=DataConfig(n_points=64), classes=("hinge_door", "slider_button"))
-    for fam, host, c in zip(un["family"], un["host"], un["cls"]):
-        assert split_of(CLASS_NAMES[c], fam, host) == "unseen"
+    assert split_of("hinge_door", VAL_FAMILY["hinge_door"], "storage_box") == "unseen_val"
+    for split in ("unseen", "unseen_val"):
+        un = generate(1, split, seed=3, cfg=DataConfig(n_points=64), classes=("hinge_door", "slider_button"))
+        for fam, host, c in zip(un["family"], un["host"], un["cls"]):
+            assert split_of(CLASS_NAMES[c], fam, host) == split
+
+
+def test_splits_are_disjoint_by_family_and_scene():
+    for cls, fams in ALL_FAMILIES.items():
+        by_split = {sp: {f for f in fams if split_of(cls, f, "any_host") == sp} for sp in SPLITS}
+        # four families to train on; the validation and the test family are one each, and differ
+        assert len(by_split["seen"]) >= 4 and by_split["unseen_val"] == {VAL_FAMILY[cls]}, cls
+        assert by_split["unseen"] == {UNSEEN_FAMILY[cls]} and VAL_FAMILY[cls] != UNSEEN_FAMILY[cls], cls
+    # no two fixed sets share a seed, so no two share a scene (each scene's seed is (set seed, class, attempt))
+    seeds = [spec.seed for spec in SETS.values()]
+    assert len(set(seeds)) == len(seeds)
+    d = generate(2, "seen", seed=21, cfg=DataConfig(n_points=32), classes=("hinge_knob", "hinge_door"))
+    assert d["scene_seed"].shape == (4, 3) and set(d["scene_seed"][:, 0]) == {21}
+    assert set(map(tuple, d["scene_seed"][:, 1:])) <= {(c, k) for c in (1, 3, 7) for k in range(400)}
+
+
+def test_the_set_does_not_depend_on_the_worker_count():
+    cfg = DataConfig(n_points=32)
+    one = generate(2, "seen", seed=4, cfg=cfg, classes=("slider_lid", "hinge_lid"))
+    two = generate(2, "seen", seed=4, cfg=cfg, classes=("slider_lid", "hinge_lid"), workers=2)
+    np.testing.assert_array_equal(one["points"], two["points"])
+    np.testing.assert_array_equal(one["scene_seed"], two["scene_seed"])
+
+
+def test_label_segmentation_takes_what_eval_would():
+    # eval's box gate lets neighbouring surfaces within its margins in and keeps the part's own points:
+    # most points (>= 80 %) lie in the part's true box grown by eval's 3 mm and 1 cm depth margin
+    # plus 3 sd of the labels' 1 mm error
+    lab = generate(3, "seen", seed=8, cfg=DataConfig(n_points=256), classes=("line_fixed_handle", "slider_drawer"))
+    for p, T, size in zip(lab["points"], lab["T_cp"], lab["size_m"]):
+        q = (p - T[:3, 3]) @ T[:3, :3]
+        assert np.all(np.abs(q) <= size / 2 + 0.003 + 0.011 + 0.003, axis=1).mean() >= 0.8
 
 
 def test_cache_round_trip_and_bad_files(tmp_path, seen):

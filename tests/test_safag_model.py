@@ -48,6 +48,33 @@ def test_short_training_loss_falls_and_resumes(tmp_path, tiny_data):
     assert res2["steps"] == 90
 
 
+def test_an_interrupted_run_resumes_to_the_uninterrupted_weights(tmp_path, tiny_data):
+    """Ctrl-C at step 12 saves last.pt; --resume from it ends where a run that was never stopped
+    ends: the step, the optimiser, both random streams and the lr schedule all carry over."""
+    tc = TrainConfig(steps=24, batch_size=6, lr=3e-3, log_every=1, ckpt_every=100, warmup_axis_steps=5)
+    train.run(tmp_path / "whole", tiny_data, TINY, tc)
+
+    def stop_at_12(step, total, parts):
+        if step == 12:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        train.run(tmp_path / "cut", tiny_data, TINY, tc, progress=stop_at_12)
+    # a training set that is not the one the run started on is refused before anything is written
+    from safag.data import load_npz
+    other = load_npz(tiny_data)
+    other["points"] = other["points"] + np.float32(0.001)
+    save_npz(tmp_path / "other.npz", other)
+    last = (tmp_path / "cut" / "last.pt").read_bytes()
+    with pytest.raises(ToolkitError, match="not the training set"):
+        train.run(tmp_path / "cut", tmp_path / "other.npz", TINY, TrainConfig(steps=24), resume=True)
+    assert (tmp_path / "cut" / "last.pt").read_bytes() == last
+    train.run(tmp_path / "cut", tiny_data, TINY, TrainConfig(steps=24), resume=True)
+    whole = torch.load(tmp_path / "whole" / "safag.pt", weights_only=True)["state_dict"]
+    cut = torch.load(tmp_path / "cut" / "safag.pt", weights_only=True)["state_dict"]
+    for k, v in whole.items():  # the same float operations in the same order: equal up to rounding
+        assert torch.allclose(v.float(), cut[k].float(), atol=1e-6), k
+
+
 def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_architecture(tmp_path, tiny_data):
     """--init: the run starts from the checkpoint's weights (its first logged loss is the trained
     model's, not a fresh one's) and records where it started; a checkpoint with other widths is
@@ -142,7 +169,10 @@ def test_bundled_checkpoint_matches_model_card():
     card = json.loads((REPO / "safag" / "checkpoints" / "safag_default.json").read_text())
     fs = card["fixed_set"]
     model = safag.load_model()
-    data = generate(fs["per_class"], fs["split"], fs["seed"], DataConfig(n_points=fs["n_points"]))
+    # cards written before the families and segmentation settings used the first generator's
+    data = generate(fs["per_class"], fs["split"], fs["seed"],
+                    DataConfig(n_points=fs["n_points"], families=fs.get("families", "classic"),
+                               segmentation=fs.get("segmentation", "pixels")))
     T, axis = evaluate.predict_dataset(model, data)
     res = evaluate.score(T, data, axis)["mean"]
     # same code, same seeds: only float summation order differs between machines
