@@ -41,43 +41,39 @@ def _subset(data: dict, per_class: int) -> dict:
 
 
 
-def main_tables(per_class: int, seconds: float) -> tuple:
+def main_tables(seconds: float) -> tuple:
+    """The bundled checkpoint's test tables as `model release` scored them (the test sets are scored
+    once per release, never here) and its inference throughput, measured here."""
+    import json
 
     import numpy as np
 
+    from core.errors import ToolkitError
     from core.gapart import CLASS_NAMES
     from safag import evaluate
-    from safag.checkpoint import load_checkpoint
-    from safag.data import default_test_path, load_npz, test_set_paths
+    from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from safag.data import load_npz, val_set_paths
 
+    card = json.loads(DEFAULT_CHECKPOINT.with_suffix(".json").read_text())
+    if "network" not in next(iter(card["tables"].values())):
+        raise ToolkitError(f"{DEFAULT_CHECKPOINT.with_suffix('.json')}: a card from before the named methods; "
+                           "re-release the checkpoint (`python cli.py model release`)")
     model, ck = load_checkpoint()
-    md, out = [], {"checkpoint_meta": ck.get("meta", {}), "config": ck["config"]}
-    for split, path in test_set_paths().items():  # the front views and the oblique ones, per split
-        data = _subset(load_npz(path), per_class)
-        t0 = time.perf_counter()
-        T, axis = evaluate.predict_dataset(model, data)
-        res = evaluate.score(T, data, axis)
-        net = evaluate.score(evaluate.predict_dataset(model, data, post=False)[0], data)
-        ens = evaluate.score(evaluate.predict_dataset(model, data, post=False, subsets=model.subsets)[0], data)
-        base = evaluate.score(evaluate.baseline_dataset(data), data)
-        out[split] = {"safag": res, "safag_network_only": net, "safag_ensemble_only": ens, "obb_baseline": base,
-                      "predict_s": time.perf_counter() - t0}
-        md.append(evaluate.format_table(res, f"SAFAG (bundled checkpoint, with its inference steps), {split} split"))
-        md.append(evaluate.format_table(base, f"OBB baseline (class rules), {split} split, same samples"))
-        beats = [c for c in res["per_class"] if res["per_class"][c]["rot_err_deg"] < base["per_class"][c]["rot_err_deg"]]
-        losers = [c for c in CLASS_NAMES if c in res["per_class"] and c not in beats]
-        md.append(f"SAFAG's rotation error beats the baseline on {len(beats)}/{len(res['per_class'])} classes"
-                  + (f" ({', '.join(losers)} not)." if losers else "."))
-        md.append(f"**Rotation error (deg), {split}: the network alone (one draw of {model.cfg.n_points} points), with the "
-                  f"{model.subsets}-draw ensemble (safag/ensemble.py), then with the refiner (safag/refine): "
-                  "the bundled model; and the baseline**\n\n"
-                  "| class | network | + ensemble | + refiner | OBB | margin over OBB |\n|---|---|---|---|---|---|\n"
-                  + "\n".join(f"| {c} | {net['per_class'][c]['rot_err_deg']:.2f} | {ens['per_class'][c]['rot_err_deg']:.2f} | "
-                               f"{res['per_class'][c]['rot_err_deg']:.2f} | {base['per_class'][c]['rot_err_deg']:.2f} | "
-                               f"{base['per_class'][c]['rot_err_deg'] - res['per_class'][c]['rot_err_deg']:+.2f} |"
-                               for c in res["per_class"])
-                  + f"\n| **mean** | {net['mean']['rot_err_deg']:.2f} | {ens['mean']['rot_err_deg']:.2f} | {res['mean']['rot_err_deg']:.2f} | "
-                    f"{base['mean']['rot_err_deg']:.2f} | {base['mean']['rot_err_deg'] - res['mean']['rot_err_deg']:+.2f} |")
+    md = [f"Test tables of the bundled checkpoint, scored once by `model release` ({card['meta'].get('command', '')}); "
+          "class means with 95 % bootstrap intervals. The headline method is the network with its "
+          f"{model.subsets}-draw ensemble; the refiner's rules come second."]
+    out = {"checkpoint_meta": ck.get("meta", {}), "config": ck["config"]}
+    for split, res in card["tables"].items():
+        net, ref, base = res["network"], res["network_refiner"], res["obb_baseline"]
+        out[split] = res
+        md += [evaluate.format_table(net, f"{evaluate.METHODS['network']}, test_{split}"),
+               evaluate.format_table(ref, f"{evaluate.METHODS['network_refiner']}, test_{split}"),
+               evaluate.format_table(base, f"OBB baseline (class rules), test_{split}, same samples")]
+        for key in ("network", "network_refiner"):
+            beats = [c for c in res[key]["per_class"] if res[key]["per_class"][c]["rot_err_deg"] < base["per_class"][c]["rot_err_deg"]]
+            losers = [c for c in CLASS_NAMES if c in res[key]["per_class"] and c not in beats]
+            md.append(f"{evaluate.METHODS[key]} beats the baseline on {len(beats)}/{len(res[key]['per_class'])} classes"
+                      + (f" ({', '.join(losers)} not)." if losers else "."))
     tp = evaluate.throughput(model, seconds=seconds)
     out["throughput_cpu"] = tp
     full_subsets = model.subsets
@@ -87,13 +83,13 @@ def main_tables(per_class: int, seconds: float) -> tuple:
     out["throughput_cpu_one_draw"] = tp1
     from safag.refine import refine_poses
 
-    data = load_npz(default_test_path("seen"))
+    data = load_npz(val_set_paths()["seen"])
     t0 = time.perf_counter()
     refine_poses(np.tile(np.eye(4), (len(data["cls"]), 1, 1)), data["points"], [CLASS_NAMES[c] for c in data["cls"]],
                  model.refine_cfg, model.hinge_probe)
     out["post_ms_per_part"] = 1000 * (time.perf_counter() - t0) / len(data["cls"])
     md.append(f"Refiner alone: {out['post_ms_per_part']:.2f} ms per part ({data['points'].shape[1]} points, the "
-              f"{len(data['cls'])} test_seen parts).")
+              f"{len(data['cls'])} val_seen parts).")
     md.append(f"**Inference throughput, `safag.predict_batch` on parts of {tp['batch_1']['points_per_part']} points (this CPU, "
               "1 thread per process as trained; no GPU in this session)**: the bundled settings "
               f"({full_subsets}-draw ensemble + refiner), and with one draw (`subsets = 1`)\n\n"
@@ -104,7 +100,7 @@ def main_tables(per_class: int, seconds: float) -> tuple:
 
 
 def ablations(steps: int, per_class: int, variants=None, merge: bool = False) -> tuple:
-    """Train each variant for ``steps`` steps (equal budget) and score it on the seen test subset.
+    """Train each variant for ``steps`` steps (equal budget) and score it on the val_seen subset.
     ``merge`` keeps earlier results of the same budget from benchmarks/results/safag_ablations.json
     (each row says which command measured it), so the set can be completed over several runs."""
     import json
@@ -113,9 +109,9 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
     from safag import evaluate, train
     from safag.checkpoint import load_checkpoint
     from safag.config import SafagConfig, TrainConfig
-    from safag.data import DATA_DIR, default_test_path, load_npz
+    from safag.data import DATA_DIR, load_npz, val_set_paths
 
-    test = _subset(load_npz(default_test_path("seen")), per_class)
+    test = _subset(load_npz(val_set_paths()["seen"]), per_class)
     budget = {"steps": steps, "model": {k: list(v) if isinstance(v, tuple) else v for k, v in ABLATION_MODEL.items()},
               "test_per_class": per_class}
     data = {}
@@ -131,7 +127,7 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
         cfg = SafagConfig(**{**ABLATION_MODEL, **over})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            train.run(Path(tmp) / "run", DATA_DIR / "train_seen.npz", cfg, tcfg)
+            train.run(Path(tmp) / "run", DATA_DIR / "train.npz", cfg, tcfg)
             secs = time.perf_counter() - t0
             model, _ = load_checkpoint(Path(tmp) / "run" / "safag.pt")
         T, axis = evaluate.predict_dataset(model, test, post=False)
@@ -144,8 +140,8 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
             m, secs = data[name]["mean"], data[name]["train_s"]
             rows.append(f"| {name} | {m['rot_err_deg']:.2f} | {m['rot_err_safag_deg']:.2f} | {m['trans_err_cm']:.2f} | "
                         f"{100 * m['acc_10deg10cm']:.1f}% | {secs:.0f} |")
-    md = (f"Equal budget: {steps} steps x batch 16 each, model {ABLATION_MODEL}, trained on train_seen, scored on "
-          f"{per_class} seen test samples per class. At this budget differences of a few degrees are within "
+    md = (f"Equal budget: {steps} steps x batch 16 each, model {ABLATION_MODEL}, trained on train, scored on "
+          f"{per_class} val_seen samples per class. At this budget differences of a few degrees are within "
           "run-to-run noise.\n\n"
           "| variant | rot (deg) | rot SAFAG (deg) | trans (cm) | 10deg10cm | train (s) |\n|---|---|---|---|---|---|\n"
           + "\n".join(rows))
@@ -163,10 +159,10 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
 
 
 def curve(paths, per_class: int) -> tuple:
-    """Mean test errors of intermediate training checkpoints (how much more training helps); the network alone."""
+    """Mean validation errors of intermediate training checkpoints (how much more training helps); the network alone."""
     from safag import evaluate
     from safag.checkpoint import read_checkpoint, load_checkpoint
-    from safag.data import default_test_path, load_npz
+    from safag.data import load_npz, val_set_paths
 
     rows, data = [], []
     for p in paths:
@@ -176,14 +172,14 @@ def curve(paths, per_class: int) -> tuple:
         model, _ = load_checkpoint(p)
         r = {}
         for split in ("seen", "unseen"):
-            d = _subset(load_npz(default_test_path(split)), per_class)
+            d = _subset(load_npz(val_set_paths()[split]), per_class)
             T, axis = evaluate.predict_dataset(model, d, post=False)
             r[split] = evaluate.score(T, d, axis)["mean"]
         data.append({"checkpoint": str(p), "step": step, "train_s": secs, **r})
         rows.append(f"| `{p}` | {step} | {secs / 3600:.2f} | {r['seen']['rot_err_deg']:.2f} | {r['unseen']['rot_err_deg']:.2f} | "
                     f"{r['seen']['trans_err_cm']:.2f} | {r['unseen']['trans_err_cm']:.2f} |")
-    md = (f"Intermediate checkpoints of the bundled run, {per_class} test samples per class and split, on the current "
-          "test sets. Steps and hours count from the start of each checkpoint's own training run (a fine-tuning "
+    md = (f"Intermediate checkpoints of the bundled run, {per_class} validation samples per class and split (val_seen, "
+          "val_unseen). Steps and hours count from the start of each checkpoint's own training run (a fine-tuning "
           "run started with `--init` counts from 0; safag/MODEL_CARD.md gives the stages).\n\n"
           "| checkpoint | step | train (h) | rot seen (deg) | rot unseen (deg) | trans seen (cm) | trans unseen (cm) |\n"
           "|---|---|---|---|---|---|---|\n" + "\n".join(rows))
@@ -192,14 +188,14 @@ def curve(paths, per_class: int) -> tuple:
 
 def compare(paths) -> tuple:
     """The bundled checkpoint and each of ``paths``, every one with its own inference steps (ensemble,
-    post-steps, hinge probe), on the four test sets (in full): rotation error per class."""
+    post-steps, hinge probe), on the validation sets (in full): rotation error per class."""
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_checkpoint
-    from safag.data import load_npz, test_set_paths
+    from safag.data import load_npz, val_set_paths
 
     paths = [DEFAULT_CHECKPOINT, *(Path(p).resolve() for p in paths)]
-    sets = {name: load_npz(path) for name, path in test_set_paths().items()}
+    sets = {f"val_{name}": load_npz(path) for name, path in val_set_paths().items()}
     res, meta = {}, {}
     for p in paths:
         model, _ = load_checkpoint(p)
@@ -210,7 +206,7 @@ def compare(paths) -> tuple:
         for k, d in sets.items():
             T, _ = evaluate.predict_dataset(model, d)
             res[str(p)][k] = evaluate.score(T, d)
-    md = ["Each checkpoint with its own inference steps; rotation error (deg) per class, full test sets. "
+    md = ["Each checkpoint with its own inference steps; rotation error (deg) per class, full validation sets. "
           "Checkpoints: " + "; ".join(f"`{p}` (last stage trained on {Path(v['data'] or '?').stem}, {v['steps']} steps)"
                                        for p, v in meta.items()) + "."]
     for k in sets:
@@ -281,13 +277,13 @@ def diagnose(paths) -> tuple:
     from safag import evaluate
     from safag.baseline import obb_pose
     from safag.checkpoint import load_checkpoint
-    from safag.data import DATA_DIR, default_test_path, load_npz
+    from safag.data import DATA_DIR, load_npz, val_set_paths
     from safag.geometry import rot_angle_deg
     from safag.losses import mirror_axes, mirror_chamfer, pair_scores_from_chamfer
 
     door, out, md = CLASS_NAMES.index("hinge_door"), {"probe": {}, "checkpoints": {}}, []
-    sets = {s: load_npz(default_test_path(s)) for s in ("seen", "unseen")}
-    train = load_npz(DATA_DIR / "train_seen.npz")
+    sets = {s: load_npz(p) for s, p in val_set_paths().items()}
+    train = load_npz(DATA_DIR / "train.npz")
 
     def cls_subset(d, k):
         i = np.nonzero(d["cls"] == k)[0]
@@ -309,7 +305,7 @@ def diagnose(paths) -> tuple:
         out["probe"][split] = {"density_acc": acc, "view_only_acc": acc_view, "n": int(len(yte)), "train_n": int(len(ytr))}
         rows.append(f"| {split} | {len(yte)} | {100 * acc:.0f}% | {100 * acc_view:.0f}% |")
     md.append("**Is the door's hinge side in the data?** A linear probe (logistic regression, trained on the "
-              f"{len(ytr)} train_seen doors) on a 10 x 3 point-density histogram in the frame the points and the "
+              f"{len(ytr)} training doors) on a 10 x 3 point-density histogram in the frame the points and the "
               "camera's up give (no truth), predicting which side the hinge is on (a coin flip by construction "
               "unless something shows it: the handle's shadow and dropped depth-edge pixels near the free edge). "
               "Control: the view direction alone.\n\n| split | doors | density probe | view direction only |\n|---|---|---|---|\n"
@@ -337,7 +333,7 @@ def diagnose(paths) -> tuple:
     out["obb_rot_err_deg"] = {split: {c: r["rot_err_deg"] for c, r in base[split]["per_class"].items()} | {"mean": base[split]["mean"]["rot_err_deg"]}
                               for split in sets}
     md.append("**Rotation error (deg, CONVENTIONS.md protocol) per class, each checkpoint vs the OBB baseline** "
-              "(full test sets, 40 per class)\n\n" + head + "\n" + "\n".join(trows))
+              "(full validation sets)\n\n" + head + "\n" + "\n".join(trows))
     for p in paths:
         model = models[str(p)]
         rec, lines = {}, []
@@ -412,7 +408,7 @@ def diagnose(paths) -> tuple:
                   + "\n\nWhat the annotation-free mirror loss charges at each door equivalent (train doors, the model's own "
                   "planes; -1/beta log pair score, 0 = free, 1 = a 180 deg error in the plain loss): "
                   + ", ".join(f"rotation by pi about {k}: {v:.2f}" for k, v in sorted(cost.items()))
-                  + f". Of the {model.cfg.n_candidates} candidates (seen test doors), within 30 deg of the truth: "
+                  + f". Of the {model.cfg.n_candidates} candidates (val_seen doors), within 30 deg of the truth: "
                   f"{split_c['cands_true_side']:.1f} holding score mass {split_c['score_mass_true_side']:.2f}; of the hinge-flipped "
                   f"truth: {split_c['cands_flipped']:.1f} holding {split_c['score_mass_flipped']:.2f}"
                   + "\n\n**Axis classes: z-axis error (deg)** of the final pose, the top-scored candidate, the best of the K "
@@ -458,9 +454,8 @@ def refine_grid(per_class_train: int = 250) -> tuple:
     were chosen: by running the shipped refiner, its measurements (``measure_parts``, once per
     measurement setting, with every part rule on) and its solver (``solve_parts``, per setting, on
     those measurements restricted to the rules in force: the same as ``refine_poses``). Each choice
-    by its selection score, the average of the mean errors over the classes on the checkpoint's
-    training set and on train_seen_oblique (views past the training range); the test sets are shown,
-    never used. Order: the ensemble size; the plane fit's weighting (area unless plain is better by
+    by its selection score, the average of the mean errors over the classes on the validation sets
+    (val_seen and val_unseen, views 0-88 deg); the test sets are not used. Order: the ensemble size; the plane fit's weighting (area unless plain is better by
     two standard errors of the paired class-balanced difference); each SOLVER_GRID group, the lowest
     score; each class's part rules, toggled one at a time, kept where the class's score is lower;
     the hinge probe's C by 5-fold cross-validation on the doors it is fitted on."""
@@ -472,7 +467,7 @@ def refine_grid(per_class_train: int = 250) -> tuple:
     from core.gapart import CLASS_NAMES, get_class
     from safag import evaluate
     from safag.checkpoint import load_checkpoint
-    from safag.data import DATA_DIR, load_npz, test_set_paths
+    from safag.data import DATA_DIR, load_npz, val_set_paths
     from safag.ensemble import disjoint_samples, medoid_pose
     from safag.infer import network_poses
     from safag.refine import measure_parts, solve_parts
@@ -480,11 +475,10 @@ def refine_grid(per_class_train: int = 250) -> tuple:
     from safag.refine.hinge import hinge_features, logistic_regression
 
     model, ck = load_checkpoint()
-    train_path = DATA_DIR / Path(ck.get("meta", {}).get("data", "train_seen.npz")).name  # its last stage's set
-    tn = train_path.stem
-    sets = {"train": _subset(load_npz(train_path), per_class_train), "train_oblique": load_npz(DATA_DIR / "train_seen_oblique.npz"),
-            **{f"test_{name}": load_npz(path) for name, path in test_set_paths().items()}}
-    select = ("train", "train_oblique")
+    train_path = DATA_DIR / "train.npz"  # the hinge probe's doors
+    sets = {f"val_{name}": _subset(load_npz(path), per_class_train) for name, path in val_set_paths().items()}
+    select = tuple(sets)
+    cols_md = " | ".join(sets) + " | score"
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}
     kmax, n = max(SUBSETS_GRID), model.cfg.n_points
     draws = {}
@@ -502,7 +496,7 @@ def refine_grid(per_class_train: int = 250) -> tuple:
         return {k: evaluate.score(T[k], sets[k])["mean"]["rot_err_deg"] for k in sets}
 
     def pick(sc):
-        return (sc["train"] + sc["train_oblique"]) / 2
+        return float(np.mean([sc[k] for k in select]))
 
     def paired(Ta, Tb):  # the selection score's paired class-balanced difference a - b and its standard error
         (d1, s1), (d2, s2) = (_class_balanced_diff(errors(Ta[k], k), errors(Tb[k], k), sets[k]["cls"]) for k in select)
@@ -512,16 +506,13 @@ def refine_grid(per_class_train: int = 250) -> tuple:
     subsets = min(SUBSETS_GRID, key=lambda m: pick(ens_means[m]))
     raw = ens[subsets]
     out = {"subsets": {str(m): {**ens_means[m], "score": pick(ens_means[m])} for m in SUBSETS_GRID}, "chosen": {"subsets": subsets}}
-    md = [f"Every choice by its **selection score**: the average of the mean rotation errors over the 9 classes on {tn} "
-          "(the training set, views within 65 deg) and on train_seen_oblique (seen parts viewed 65 to 88 deg off their "
-          "axis; not trained on). Test columns are shown, never used. Every figure is the shipped refiner's "
+    md = ["Every choice by its **selection score**: the average of the mean rotation errors over the 9 classes on "
+          "val_seen (seen families, other scenes) and val_unseen (the validation family), views 0 to 88 deg off the "
+          "part's axis. The test sets are not used. Every figure is the shipped refiner's "
           "(safag.refine: measure_parts, then solve_parts).",
           f"**Ensemble size** (network poses, no refiner; deg). Chosen: {subsets}.\n\n"
-          f"| subsets | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
-          "|---|---|---|---|---|---|---|---|\n"
-          + "\n".join(f"| {m} | " + " | ".join(f"{v:.2f}" for v in (ens_means[m]['train'], ens_means[m]['train_oblique'],
-                                                                    pick(ens_means[m]), ens_means[m]['test_seen'], ens_means[m]['test_unseen'],
-                                                                    ens_means[m]['test_seen_oblique'], ens_means[m]['test_unseen_oblique'])) + " |"
+          f"| subsets | {cols_md} |\n" + "|---" * (len(sets) + 2) + "|\n"
+          + "\n".join(f"| {m} | " + " | ".join(f"{v:.2f}" for v in (*[ens_means[m][k] for k in sets], pick(ens_means[m]))) + " |"
                        for m in SUBSETS_GRID)]
     # measurements with every part rule on (the scene rules need a frame: not here), once per weighting
     everything = tuple(f"{c}:{'+'.join(sorted(set(PART_RULES) | set(get_class(c).refine)))}" for c in CLASS_NAMES)
@@ -562,11 +553,10 @@ def refine_grid(per_class_train: int = 250) -> tuple:
         out.setdefault("grids", {})[what] = rows
         cols = list(grid)
         md.append(f"**{what}** ({', '.join(cols)}; deg). Chosen: " + ", ".join(f"{k} = {best[k]:g}" for k in cols) + ".\n\n"
-                  "| " + " | ".join(cols) + f" | {tn} | train_seen_oblique | score | test_seen | test_unseen | test_seen_oblique | test_unseen_oblique |\n"
-                  + "|---" * (len(cols) + 7) + "|\n"
+                  "| " + " | ".join(cols) + f" | {cols_md} |\n"
+                  + "|---" * (len(cols) + len(sets) + 1) + "|\n"
                   + "\n".join("| " + " | ".join(f"{r[c]:g}" for c in cols) + " | "
-                               + " | ".join(f"{r[k]:.2f}" for k in ("train", "train_oblique", "score", "test_seen", "test_unseen",
-                                                                    "test_seen_oblique", "test_unseen_oblique"))
+                               + " | ".join(f"{r[k]:.2f}" for k in (*sets, "score"))
                                + (" **chosen**" if r is best else "") + " |" for r in sorted(rows, key=lambda r: r["score"])[:12]))
     table = {c: set(r) for c, r in chosen.rule_table().items()}
     rule_rows = []
@@ -591,10 +581,10 @@ def refine_grid(per_class_train: int = 250) -> tuple:
     out["rules"] = rule_rows
     md.append("**Rules per class** (core/gapart.py; each part rule toggled once, in order, on the choices so far; the class's "
               "mean rotation error without / with it, deg). Used where the class's score is lower with it.\n\n"
-              f"| class | rule | {tn} | train_seen_oblique | score | used |\n|---|---|---|---|---|---|\n"
-              + "\n".join(f"| {r['class']} | {r['rule']} | {r['without']['train']:.2f} / {r['with']['train']:.2f} | "
-                           f"{r['without']['train_oblique']:.2f} / {r['with']['train_oblique']:.2f} | "
-                           f"{pick(r['without']):.2f} / {pick(r['with']):.2f} | {'yes' if r['used'] else 'no'} |" for r in rule_rows))
+              f"| class | rule | {cols_md} | used |\n" + "|---" * (len(sets) + 4) + "|\n"
+              + "\n".join(f"| {r['class']} | {r['rule']} | "
+                           + " | ".join(f"{r['without'][k]:.2f} / {r['with'][k]:.2f}" for k in sets)
+                           + f" | {pick(r['without']):.2f} / {pick(r['with']):.2f} | {'yes' if r['used'] else 'no'} |" for r in rule_rows))
     final = means(solve(chosen))
     out["chosen"].update({f: getattr(chosen, f) for f in ("normal_weighting", *[k for _, g in SOLVER_GRID for k in g], "rules")})
     out["final"] = {**final, "score": pick(final)}
@@ -603,10 +593,10 @@ def refine_grid(per_class_train: int = 250) -> tuple:
                                 f"The search differs from the bundled settings: {out['chosen']}.")
               + " Mean rotation error (deg), bundled / chosen: "
               + ", ".join(f"{k} {before[k]:.2f} / {final[k]:.2f}" for k in sets) + ".")
-    # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's and probe_doors')
+    # hinge probe: C by 5-fold cross-validation on the doors it is fitted on (the training set's)
     from safag.train import _probe_set, hinge_samples
 
-    pts, R = hinge_samples(sets["train"], _probe_set(train_path))
+    pts, R = hinge_samples(load_npz(train_path), _probe_set(train_path))
     X, F = (np.array(v) for v in zip(*[hinge_features(p) for p in pts]))
     y = np.einsum("si,si->s", R[:, :, 1], F[:, :, 1]) > 0
     fold = np.arange(len(y)) % 5
@@ -635,19 +625,19 @@ def main():
                     + ", ".join(f"{i} = {n}" for i, (n, _) in enumerate(ABLATIONS)))
     ap.add_argument("--merge", action="store_true", help="keep earlier ablation rows of the same budget")
     ap.add_argument("--curve", nargs="*", default=[], help="training checkpoints to score (error vs steps)")
-    ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to score beside the bundled one on all four test sets")
+    ap.add_argument("--compare", nargs="*", default=[], help="checkpoints to score beside the bundled one on the validation sets")
     ap.add_argument("--skip-tables", action="store_true")
     ap.add_argument("--diagnose", nargs="*", default=[], help="checkpoints to diagnose on the classes losing to the baseline")
-    ap.add_argument("--refine-grid", action="store_true", help="how the refiner's settings and rules were chosen (training data)")
+    ap.add_argument("--refine-grid", action="store_true", help="how the refiner's settings and rules were chosen (validation sets)")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     if not args.skip_tables:
-        md, data = main_tables(10 if args.quick else 10 ** 6, 1.0 if args.quick else 5.0)
+        md, data = main_tables(1.0 if args.quick else 5.0)
         md += f"\n\nBenchmark runtime {time.perf_counter() - t0:.0f} s, peak RSS {peak_rss_mb():.0f} MB."
-        print(write_result("safag", "SAFAG part pose model (synthetic test splits)", md, data))
+        print(write_result("safag", "SAFAG part pose model (synthetic test splits, scored at release)", md, data))
     if args.curve:
         md, data = curve(args.curve, 10)
         print(write_result("safag_curve", "SAFAG bundled run: error vs training steps", md, data))

@@ -35,21 +35,43 @@ def baseline_dataset(data: dict) -> np.ndarray:
     return np.stack([obb_pose(p, CLASS_NAMES[c]) for p, c in zip(data["points"], data["cls"])])
 
 
+CI_KEYS = ("rot_err_deg", "rot_err_safag_deg")  # the rotation errors get 95 % bootstrap intervals
+
+
+def mean_ci(samples: list, level: float = 0.95, n_resamples: int = 2000, seed: int = 0) -> list:
+    """Percentile bootstrap interval [lo, hi] of the mean over groups of each group's mean: ``samples``
+    a list of 1-D arrays (one per class), each resampled on its own (a class's mean, given one group;
+    the table's mean row, given all)."""
+    from scipy.stats import bootstrap
+
+    samples = [np.asarray(x, float) for x in samples]
+    if any(len(x) < 2 for x in samples):
+        return [float("nan"), float("nan")]
+    stat = lambda *xs, axis: np.mean([x.mean(axis=axis) for x in xs], axis=0)
+    res = bootstrap(samples, stat, confidence_level=level, n_resamples=n_resamples, method="percentile",
+                    vectorized=True, random_state=np.random.default_rng(seed))
+    return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
+
+
 def score(T_pred: np.ndarray, data: dict, axis=None) -> dict:
     """The table: {"per_class": {class: row}, "mean": row}, rows holding TABLE_KEYS (+ n,
-    medians, and axis_err_deg for axis classes when ``axis`` is given). "mean" averages the classes
-    (each class counts once, as the paper's mean row)."""
-    per = {}
+    medians, 95 % bootstrap intervals ``<key>_ci`` of CI_KEYS, and axis_err_deg for axis classes when
+    ``axis`` is given). "mean" averages the classes (each class counts once, as the paper's mean row)."""
+    per, errs = {}, {}
     for k, c in enumerate(CLASSES):
         sel = np.nonzero(data["cls"] == k)[0]
         if len(sel) == 0:
             continue
-        row = summarize([pose_errors(T_pred[i], data["T_cp"][i], c) for i in sel])
+        errors = [pose_errors(T_pred[i], data["T_cp"][i], c) for i in sel]
+        row = summarize(errors)
+        errs[c.name] = {key: np.array([e[key] for e in errors]) for key in CI_KEYS}
+        row.update({f"{key}_ci": mean_ci([errs[c.name][key]]) for key in CI_KEYS})
         if axis is not None and c.symmetry_type == AXIS:
             e = c.symmetry_axis
             row["axis_err_deg"] = float(np.degrees(np.arccos(np.clip(np.abs(axis[sel] @ e), 0, 1))).mean())
         per[c.name] = row
     mean = {k: float(np.mean([r[k] for r in per.values()])) for k in TABLE_KEYS}
+    mean.update({f"{key}_ci": mean_ci([e[key] for e in errs.values()]) for key in CI_KEYS})
     ax = [r["axis_err_deg"] for r in per.values() if "axis_err_deg" in r]
     if ax:
         mean["axis_err_deg"] = float(np.mean(ax))
@@ -81,20 +103,36 @@ def throughput(model, n_points: int | None = None, batch_sizes=(1, 16), seconds:
 
 def format_table(res: dict, title: str = "") -> str:
     """A markdown table of a ``score`` result."""
-    head = ["class", "n", "rot (deg)", "rot SAFAG (deg)", "trans (cm)", "5deg2cm", "5deg5cm", "10deg5cm", "10deg10cm", "axis (deg)"]
+    head = ["class", "n", "rot (deg) [95 % CI]", "rot SAFAG (deg) [95 % CI]", "trans (cm)", "5deg2cm", "5deg5cm", "10deg5cm", "10deg10cm", "axis (deg)"]
     lines = ([f"**{title}**", ""] if title else []) + ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     rows = list(res["per_class"].items()) + [("**mean**", res["mean"])]
     for name, r in rows:
         ax = f"{r['axis_err_deg']:.1f}" if "axis_err_deg" in r else ""
-        lines.append(f"| {name} | {r['n']} | {r['rot_err_deg']:.2f} | {r['rot_err_safag_deg']:.2f} | {r['trans_err_cm']:.2f} | "
+        lines.append(f"| {name} | {r['n']} | {_with_ci(r, 'rot_err_deg')} | {_with_ci(r, 'rot_err_safag_deg')} | {r['trans_err_cm']:.2f} | "
                      + " | ".join(f"{100 * r[k]:.1f}%" for k in THRESHOLD_KEYS) + f" | {ax} |")
     return "\n".join(lines)
 
 
+def _with_ci(row: dict, key: str) -> str:
+    ci = row.get(f"{key}_ci")  # tables of older cards have none
+    return f"{row[key]:.2f}" if not ci or not np.isfinite(ci).all() else f"{row[key]:.2f} [{ci[0]:.1f}, {ci[1]:.1f}]"
+
+
+METHODS = {"network": "SAFAG network + ensemble", "network_refiner": "SAFAG network + ensemble + refiner (rules)"}
+
+
+def score_methods(model, data: dict) -> dict:
+    """Both named methods of METHODS scored on ``data``: the network with its point-subset ensemble
+    (the headline), and the same poses through the refiner's rules."""
+    T_net, axis = predict_dataset(model, data, post=False, subsets=model.subsets)
+    T_ref, _ = predict_dataset(model, data)
+    return {"network": score(T_net, data, axis), "network_refiner": score(T_ref, data, axis)}
+
+
 def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = True, speed: bool = True,
         oblique: bool = False) -> dict:
-    """Load the checkpoint and the split's test set (its oblique views with ``oblique``); score SAFAG
-    (and the OBB baseline)."""
+    """Load the checkpoint and the split's test set (its oblique views with ``oblique``; or any set at
+    ``data_path``, such as a val set); score both METHODS (and the OBB baseline)."""
     from .checkpoint import load_checkpoint
     from .data import default_test_path, load_npz
 
@@ -102,9 +140,8 @@ def run(checkpoint=None, data_path=None, split: str = "seen", baseline: bool = T
     model, ck = load_checkpoint(checkpoint)  # then a bad checkpoint, before the (cached) test set
     data = load_npz(path)
     t0 = time.perf_counter()
-    T, axis = predict_dataset(model, data)
     res = {"split": split, "data": str(path), "checkpoint": str(checkpoint or "bundled"),
-           "safag": score(T, data, axis), "predict_s": time.perf_counter() - t0, "meta": ck.get("meta", {})}
+           **score_methods(model, data), "predict_s": time.perf_counter() - t0, "meta": ck.get("meta", {})}
     if baseline:
         res["obb_baseline"] = score(baseline_dataset(data), data)
     if speed:
