@@ -6,7 +6,7 @@ how far the 2-process loss curve is from the 1-process one (the same global batc
 
 Each world size is one `torchrun --nproc_per_node N` of this script (1: the plain one-process path, no
 DDP), training the bundled checkpoint's stage-1 model (safag/configs/cpu_2h.json: the paper's default
-SafagConfig ran 84 s a step here) on runs/safag_data/train_seen.npz (a generated set of random blobs
+SafagConfig ran 84 s a step here) on runs/safag_data/train.npz (a generated set of random blobs
 where that is missing), one torch thread per process. Steps/s counts the steps after --warmup.
 Results: benchmarks/results/safag_ddp.md/.json.
 """
@@ -24,7 +24,7 @@ from pathlib import Path
 
 from benchmarks.common import REPO, write_result  # noqa: E402
 
-TRAIN_SET = REPO / "runs" / "safag_data" / "train_seen.npz"
+TRAIN_SET = REPO / "runs" / "safag_data" / "train.npz"
 RECIPE = REPO / "safag" / "configs" / "cpu_2h.json"
 
 

@@ -216,3 +216,15 @@ def test_cli_data_overrides(tmp_path):
     r = CliRunner().invoke(app, ["model", "data", "--set", "test_unseen", "--min-view-deg", "70", "--max-view-deg", "60",
                                  "--out", str(tmp_path)])
     assert r.exit_code == 1 and "view range" in r.output and not (tmp_path / "test_unseen.npz").exists()
+
+
+def test_the_long_recipe_resume_checkpoint_can_be_committed():
+    """training/safag_long/last.pt is committed between sessions (docs/model.md): its weights and the
+    optimiser's two moments, fp32, stay under 20 MB (12 bytes a parameter; 0.3 MB for the rest:
+    buffers, noise, RNG states, measured 0.15 MB on the bundled model)."""
+    from safag.net import SAFAG
+
+    cfg, tcfg = train.load_recipe(REPO / "safag" / "configs" / "cpu_long.json")
+    assert tcfg.candidate_loss == "mean" and tcfg.rot_distance == "angle"
+    n = sum(p.numel() for p in SAFAG(cfg).parameters())
+    assert 12 * n + 0.3e6 <= 20e6, n
