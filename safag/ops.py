@@ -33,24 +33,32 @@ def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, flat).reshape(B, Nq, k, x.shape[-1])
 
 
+def _running_max(feat, dirs, D, nbr, track_arg: bool):
+    """The forward loop of gather_mul_max on flattened rows: (best (B*N, SC), winning neighbour
+    (B*N, SC) uint8 or None without ``track_arg``, flat rows of ``feat``, flat indices, flat dirs)."""
+    B, Ns, SC = feat.shape
+    _, N, M = nbr.shape
+    flat = feat.reshape(B * Ns, SC)
+    idx = (nbr + (torch.arange(B, device=nbr.device) * Ns).view(B, 1, 1)).reshape(B * N, M)
+    d = dirs.reshape(B * N, M, 3)
+    best = torch.relu_(d[:, 0] @ D).mul_(flat[idx[:, 0]])
+    arg = torch.zeros(B * N, SC, dtype=torch.uint8, device=feat.device) if track_arg else None
+    for j in range(1, M):
+        v = torch.relu_(d[:, j] @ D).mul_(flat[idx[:, j]])
+        if track_arg:
+            arg.masked_fill_(v > best, j)
+        torch.maximum(best, v, out=best)
+    return best, arg, idx, d
+
+
 class _GatherMulMax(torch.autograd.Function):
     # Forward keeps the running max and the winning neighbour (uint8); backward needs no loop: it
     # gathers each output's winning source row and direction and scatters the gradient back once.
     @staticmethod
     def forward(ctx, feat, dirs, D, nbr):
-        B, Ns, SC = feat.shape
-        _, N, M = nbr.shape
-        flat = feat.reshape(B * Ns, SC)
-        idx = (nbr + (torch.arange(B, device=nbr.device) * Ns).view(B, 1, 1)).reshape(B * N, M)
-        d = dirs.reshape(B * N, M, 3)
-        best = torch.relu_(d[:, 0] @ D).mul_(flat[idx[:, 0]])
-        arg = torch.zeros(B * N, SC, dtype=torch.uint8, device=feat.device)
-        for j in range(1, M):
-            v = torch.relu_(d[:, j] @ D).mul_(flat[idx[:, j]])
-            arg.masked_fill_(v > best, j)
-            torch.maximum(best, v, out=best)
+        best, arg, idx, d = _running_max(feat, dirs, D, nbr, track_arg=True)
         ctx.save_for_backward(feat, d, D, idx, arg)
-        return best.reshape(B, N, SC)
+        return best.reshape(nbr.shape[0], nbr.shape[1], feat.shape[2])
 
     @staticmethod
     def backward(ctx, g):
@@ -82,9 +90,13 @@ def gather_mul_max(feat: torch.Tensor, dirs: torch.Tensor, D: torch.Tensor, nbr:
 
     feat (B, Ns, S*C) support features of the source points, dirs (B, N, M, 3) unit neighbour
     directions (no gradient), D (3, S*C) support directions, nbr (B, N, M) indices into Ns.
-    Returns (B, N, S*C).
+    Returns (B, N, S*C). Without gradients (inference) the winning neighbours are not tracked: the
+    backward pass alone needs them (a quarter of the layer's time).
     """
-    return _GatherMulMax.apply(feat, dirs.detach().contiguous(), D, nbr)
+    dirs = dirs.detach().contiguous()
+    if not (torch.is_grad_enabled() and (feat.requires_grad or D.requires_grad)):
+        return _running_max(feat, dirs, D, nbr, track_arg=False)[0].reshape(nbr.shape[0], nbr.shape[1], feat.shape[2])
+    return _GatherMulMax.apply(feat, dirs, D, nbr)
 
 
 def gather_mul_max_reference(feat, dirs, D, nbr):

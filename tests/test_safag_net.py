@@ -31,6 +31,9 @@ def test_gather_mul_max_matches_reference_and_gradients():
     dirs = torch.nn.functional.normalize(torch.randn(B, N, M, 3, dtype=torch.float64), dim=-1)
     assert torch.allclose(gather_mul_max(feat, dirs, D, nbr), gather_mul_max_reference(feat, dirs, D, nbr))
     assert torch.autograd.gradcheck(lambda f, d: gather_mul_max(f, dirs, d, nbr), (feat, D))
+    with_grad = gather_mul_max(feat, dirs, D, nbr)
+    with torch.no_grad():  # inference's path, which does not track the winners: the same values exactly
+        assert torch.equal(gather_mul_max(feat, dirs, D, nbr), with_grad.detach())
 
 
 def test_local_frame_is_rotation_equivariant_and_principal():
