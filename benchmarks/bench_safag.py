@@ -188,7 +188,8 @@ def curve(paths, per_class: int) -> tuple:
 
 def compare(paths) -> tuple:
     """The bundled checkpoint and each of ``paths``, every one with its own inference steps (ensemble,
-    post-steps, hinge probe), on the validation sets (in full): rotation error per class."""
+    refiner, hinge probe), on the validation sets (in full): rotation error per class of both methods
+    (evaluate.METHODS), with the mean's 95 % interval."""
     from core.gapart import CLASS_NAMES
     from safag import evaluate
     from safag.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_checkpoint
@@ -204,16 +205,16 @@ def compare(paths) -> tuple:
         meta[str(p)] = {"data": m.get("data"), "steps": m.get("steps"), "total_train_time_s": m.get("total_train_time_s")}
         res[str(p)] = {}
         for k, d in sets.items():
-            T, _ = evaluate.predict_dataset(model, d)
-            res[str(p)][k] = evaluate.score(T, d)
-    md = ["Each checkpoint with its own inference steps; rotation error (deg) per class, full validation sets. "
+            for method, r in evaluate.score_methods(model, d).items():
+                res[str(p)][f"{k}, {evaluate.METHODS[method]}"] = r
+    md = ["Each checkpoint with its own inference steps; strict rotation error (deg) per class, full validation sets. "
           "Checkpoints: " + "; ".join(f"`{p}` (last stage trained on {Path(v['data'] or '?').stem}, {v['steps']} steps)"
                                        for p, v in meta.items()) + "."]
-    for k in sets:
+    for k in next(iter(res.values())):
         head = "| class | " + " | ".join(f"`{Path(p).parent.name}/{Path(p).name}`" for p in res) + " |"
         rows = [f"| {c} | " + " | ".join(f"{res[p][k]['per_class'][c]['rot_err_deg']:.2f}" for p in res) + " |"
                 for c in CLASS_NAMES if c in next(iter(res.values()))[k]["per_class"]]
-        rows.append("| **mean** | " + " | ".join(f"{res[p][k]['mean']['rot_err_deg']:.2f}" for p in res) + " |")
+        rows.append("| **mean** | " + " | ".join(evaluate.with_ci(res[p][k]["mean"], "rot_err_deg") for p in res) + " |")
         md.append(f"**{k}**\n\n{head}\n|---|" + "---|" * len(res) + "\n" + "\n".join(rows))
     return "\n\n".join(md), {"meta": meta, "rot_err_deg": {p: {k: {c: v["rot_err_deg"] for c, v in r["per_class"].items()}
                                                                    | {"mean": r["mean"]["rot_err_deg"]} for k, r in rs.items()}

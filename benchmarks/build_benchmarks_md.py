@@ -20,13 +20,15 @@ MEASURES = {
     "recon": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "gt": ["gt_tools", "recon", "synth"],
     "gt_uncertainty": ["gt_tools", "recon", "synth", "core/uncertainty.py"],
-    "safag": ["safag", "synth", "core/gapart.py"],
+    "safag": ["safag", "synth", "core/gapart.py", "core/segment.py"],
     "eval": ["eval", "safag", "gt_tools", "recon", "synth", "pipeline", "core/gapart.py"],
     "batch": ["pipeline", "recon", "gt_tools", "eval", "safag", "core"],
     "recon_long": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "recon_insitu": ["recon", "synth", "core/camera.py", "core/se3.py", "benchmarks/recon_baselines.py"],
     "recon_insitu_tune": ["recon", "synth", "core/camera.py", "core/se3.py"],
     "safag_ddp": ["safag"],
+    **{f"safag_{k}": ["safag", "synth", "core/gapart.py", "core/segment.py"]
+       for k in ("losses", "refine", "compare", "curve", "diagnose", "ablations")},
     "capture": ["capture"],
     "synth": ["synth"],
 }
@@ -62,18 +64,14 @@ HEADLINES = [
      lambda d: 100 * d["modes"]["picks"]["overall"]["rot_0.95"], "%", "90-98", lambda v: 90 <= v <= 98),
     ("gt_uncertainty", "gt: labels inside their 95 % bound (held-out seeds, picks), translation",
      lambda d: 100 * d["modes"]["picks"]["overall"]["trans_0.95"], "%", "90-98", lambda v: 90 <= v <= 98),
-    ("safag", "SAFAG network + ensemble, test_seen, mean rot (strict)",
-     lambda d: d["seen"]["network"]["mean"]["rot_err_deg"], "deg", "<= 12", lambda v: v <= 12),
-    ("safag", "SAFAG network + ensemble, test_unseen, mean rot (strict)",
-     lambda d: d["unseen"]["network"]["mean"]["rot_err_deg"], "deg", "<= 18", lambda v: v <= 18),
-    ("safag", "SAFAG network + ensemble, test_seen, mean rot (SAFAG protocol)",
-     lambda d: d["seen"]["network"]["mean"]["rot_err_safag_deg"], "deg", "paper 3.23", lambda v: v <= 3.23),
-    ("safag", "SAFAG network + ensemble, test_unseen, mean rot (SAFAG protocol)",
-     lambda d: d["unseen"]["network"]["mean"]["rot_err_safag_deg"], "deg", "paper 10.83", lambda v: v <= 10.83),
-    ("safag", "SAFAG network + ensemble + refiner (rules), test_seen, mean rot (strict)",
-     lambda d: d["seen"]["network_refiner"]["mean"]["rot_err_deg"], "deg", "<= 8", lambda v: v <= 8),
-    ("safag", "SAFAG network + ensemble + refiner (rules), test_unseen, mean rot (strict)",
-     lambda d: d["unseen"]["network_refiner"]["mean"]["rot_err_deg"], "deg", "<= 14", lambda v: v <= 14),
+    *[("safag", f"SAFAG {name}, test_{split}, mean rot ({proto})",
+       lambda d, split=split, key=key, col=col: d[split][key]["mean"][col], "deg", target, lambda v, lim=lim: v <= lim)
+      for key, name, cases in (
+          ("network", "network + ensemble", (("strict", "rot_err_deg", "<= 12", 12, "<= 18", 18),
+                                             ("SAFAG protocol", "rot_err_safag_deg", "paper 3.23", 3.23, "paper 10.83", 10.83))),
+          ("network_refiner", "network + ensemble + refiner (rules)", (("strict", "rot_err_deg", "<= 8", 8, "<= 14", 14),)))
+      for proto, col, t_seen, l_seen, t_unseen, l_unseen in cases
+      for split, target, lim in (("seen", t_seen, l_seen), ("unseen", t_unseen, l_unseen))],
     ("safag", "SAFAG inference, batch 16, parts/s (ensemble + refiner, 1 thread)",
      lambda d: d["throughput_cpu"]["batch_16"]["samples_per_s"], "/s", ">= 74", lambda v: v >= 74),
     ("safag", "SAFAG inference, batch 1, parts/s (ensemble + refiner, 1 thread)",

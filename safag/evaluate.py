@@ -108,12 +108,13 @@ def format_table(res: dict, title: str = "") -> str:
     rows = list(res["per_class"].items()) + [("**mean**", res["mean"])]
     for name, r in rows:
         ax = f"{r['axis_err_deg']:.1f}" if "axis_err_deg" in r else ""
-        lines.append(f"| {name} | {r['n']} | {_with_ci(r, 'rot_err_deg')} | {_with_ci(r, 'rot_err_safag_deg')} | {r['trans_err_cm']:.2f} | "
+        lines.append(f"| {name} | {r['n']} | {with_ci(r, 'rot_err_deg')} | {with_ci(r, 'rot_err_safag_deg')} | {r['trans_err_cm']:.2f} | "
                      + " | ".join(f"{100 * r[k]:.1f}%" for k in THRESHOLD_KEYS) + f" | {ax} |")
     return "\n".join(lines)
 
 
-def _with_ci(row: dict, key: str) -> str:
+def with_ci(row: dict, key: str) -> str:
+    """``row[key]`` with its 95 % interval, two decimals."""
     ci = row.get(f"{key}_ci")  # tables of older cards have none
     return f"{row[key]:.2f}" if not ci or not np.isfinite(ci).all() else f"{row[key]:.2f} [{ci[0]:.1f}, {ci[1]:.1f}]"
 

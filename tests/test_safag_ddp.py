@@ -26,22 +26,28 @@ from safag.net import SAFAG
 REPO = Path(__file__).resolve().parents[1]
 TINY_RECIPE = {"model": {"n_points": 64, "widths": [8, 8, 16, 16, 32], "head_dim": 32, "n_candidates": 8,
                          "noise_dim": 4, "support_num": 2},
-               # the axis warm-up ends at step 3: both loss regimes are compared
-               "train": {"batch_size": 8, "lr": 3e-3, "log_every": 1, "ckpt_every": 3, "warmup_axis_steps": 3}}
+               # the axis warm-up ends at step 3: both loss regimes are compared. w_score 0: the score term is
+               # a cross-entropy towards the best candidate, an argmin; with the mean over K pulling the candidates
+               # together two of them tie to rounding and the pick flips (measured: the logged term 4e-3 apart at
+               # step 10 of two runs whose other parts agree to 2e-5, the poses 1.7e-4), a property of the loss
+               # that would hide what DDP does; it stays logged, and out of the comparison (DISCRETE_PARTS)
+               "train": {"batch_size": 8, "lr": 3e-3, "log_every": 1, "ckpt_every": 3, "warmup_axis_steps": 3,
+                         "w_score": 0.0}}
 FIRST, TOTAL = 6, 10  # two processes train FIRST steps, then resume (two processes again) to TOTAL
 
-# Loss parts of the two-process run against the one-process run, absolute. Measured: 8e-7 over these
-# 10 steps, 1e-5 over 12 steps of the same recipe (float32 summation order: each rank sums its share,
+# Loss parts of the two-process run against the one-process run, absolute. Measured: 1.3e-6 over these
+# 10 steps (7.6e-6 for the run resumed by one process; with the first checkpoints' losses, winner-takes-all
+# and chordal: 8e-7, and 1e-5 over 12 steps) (float32 summation order: each rank sums its share,
 # then the shares are summed over ranks, for the batch-norm statistics, the gradients and the logged
 # means; the differences grow with the steps). 10x the larger. In a 10-step run of this model and data,
 # per-rank batch-norm statistics (plain BatchNorm1d under DDP) gave 2e-2 to 6e-2 and per-share class
 # counts in the loss up to 0.6: this tolerance tells them apart.
 LOSS_TOL = 1e-4
-# The trained models' poses (rotation entries, metres) on the training set, absolute: measured 8e-7
-# (1.8e-6 after 12 steps). Weights are not compared one by one: a bias that shifts all K scores alike has
+# The trained models' poses (rotation entries, metres) on the training set, absolute: measured 1.2e-6
+# (first losses: 8e-7, 1.8e-6 after 12 steps). Weights are not compared one by one: a bias that shifts all K scores alike has
 # a zero gradient up to rounding, and Adam (dividing by the gradient's own RMS) moves it by ~lr per step.
 POSE_TOL = 2e-5
-BN_TOL = 1e-5  # running batch-norm statistics (the global batch's, GlobalBatchNorm1d): measured 2e-7 (6e-7)
+BN_TOL = 1e-5  # running batch-norm statistics (the global batch's, GlobalBatchNorm1d): measured 1.2e-7 (first losses 2e-7, 6e-7)
 
 
 def _free_port() -> int:
@@ -102,9 +108,12 @@ def runs(tmp_path_factory):
     return tmp, {"first": out_first, "resume": out_resume}
 
 
+DISCRETE_PARTS = ("score",)  # an argmin's cross-entropy (TINY_RECIPE)
+
+
 def _loss_diff(a: list, b: list) -> float:
     assert [r["step"] for r in a] == [r["step"] for r in b]
-    return max(abs(x[k] - y[k]) for x, y in zip(a, b) for k in x if k not in ("step", "time_s"))
+    return max(abs(x[k] - y[k]) for x, y in zip(a, b) for k in x if k not in ("step", "time_s", *DISCRETE_PARTS))
 
 
 def test_two_processes_follow_the_one_process_loss_curve(runs):
