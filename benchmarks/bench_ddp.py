@@ -83,7 +83,7 @@ def measure(procs: int, data: Path, recipe: Path, steps: int, warmup: int, batch
     log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
     return {"procs": procs, "reversed_batch": reverse, "steps_per_s": (steps - warmup) / timed, "s_per_step": timed / (steps - warmup),
             "samples_per_s": batch * (steps - warmup) / timed, "wall_s": wall, "load_avg_1min_before": load,
-            "loss": [r["loss"] for r in log]}
+            "loss": [r["loss"] for r in log if "loss" in r]}
 
 
 def main() -> None:

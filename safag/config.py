@@ -49,6 +49,8 @@ class TrainConfig:
     w_chamfer: float = 0.1                   # mirror-plane Chamfer term
     ckpt_every: PositiveInt = 100
     log_every: PositiveInt = 10
+    val_every: int = 1000                    # score the network on the val sets' subsets every this many steps (0: never)
+    val_per_class: PositiveInt = 20          # samples per class of each val set for that curve (one draw, no refiner)
     new_module_lr_scale: float = 1.0         # --init: modules the checkpoint predates learn at this x lr
     class_weights: tuple = ()                # per class index (GAPart id - 1): relative sampling weight; () = uniform
     seed: int = 0

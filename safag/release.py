@@ -24,7 +24,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
 
     from . import evaluate
     from .checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, save_checkpoint
-    from .data import SETS, DataConfig, generate, load_npz, test_set_paths
+    from .data import SETS, DataConfig, generate, load_npz, test_set_paths, val_set_paths
 
     run_dir = Path(run_dir)
     model, ck = load_checkpoint(run_dir / "safag.pt")
@@ -43,6 +43,10 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
                      DataConfig(n_points=model.cfg.n_points, families=FIXED_SET["families"], segmentation=FIXED_SET["segmentation"]))
     T, axis = evaluate.predict_dataset(model, fixed)
     fm = evaluate.score(T, fixed, axis)["mean"]
+    val = {split: {k: r["mean"] for k, r in evaluate.score_methods(model, load_npz(path)).items()}
+           for split, path in val_set_paths().items()}
+    log = run_dir / "train_log.jsonl"
+    curve = [r for r in map(json.loads, log.read_text().splitlines()) if "val" in r] if log.is_file() else []
     tables = {}
     for split, path in test_set_paths().items():  # the test sets: scored here, once per release
         data = load_npz(path)
@@ -51,6 +55,7 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     post = {"subsets": model.subsets, "config": config_dict(model.refine_cfg), "hinge_probe_n_train": (model.hinge_probe or {}).get("n_train"),
             "hinge_probe_C": (model.hinge_probe or {}).get("C")}
     card = {"meta": meta, "model": cfg_run["model"], "train": cfg_run["train"], "tables": tables, "post": post,
+            "val": val, "val_curve": curve,
             "fixed_set": {**FIXED_SET, "n_points": model.cfg.n_points, "rot_err_deg": fm["rot_err_deg"],
                           "trans_err_cm": fm["trans_err_cm"]},
             "size_mb": DEFAULT_CHECKPOINT.stat().st_size / 1e6}
@@ -93,6 +98,31 @@ def _data_sets(sets: dict) -> str:
     return "; ".join(one(k, v) for k, v in sets.items())
 
 
+def _val_lines(card: dict) -> list:
+    """The validation figures (full val sets, both methods) and the run's val curve (one draw, subsets)."""
+    from .evaluate import METHODS, with_ci
+
+    if not card.get("val"):
+        return []
+    lines = ["## Validation (what every choice was made on)", "",
+             "| method | val_seen strict (deg) | val_unseen strict (deg) | val_seen SAFAG (deg) | val_unseen SAFAG (deg) |",
+             "|---|---|---|---|---|"]
+    for key, name in METHODS.items():
+        v = {split: card["val"][split][key] for split in ("seen", "unseen")}
+        lines.append(f"| {name} | {with_ci(v['seen'], 'rot_err_deg')} | {with_ci(v['unseen'], 'rot_err_deg')} | "
+                     f"{with_ci(v['seen'], 'rot_err_safag_deg')} | {with_ci(v['unseen'], 'rot_err_safag_deg')} |")
+    lines.append("")
+    if card.get("val_curve"):
+        lines += ["Val curve of the last stage (`train_log.jsonl`: the network on one draw, the first "
+                  f"{card['train'].get('val_per_class', 20)} samples per class of each val set):", "",
+                  "| step | val_seen strict | val_unseen strict | val_seen SAFAG | val_unseen SAFAG |", "|---|---|---|---|---|"]
+        lines += [f"| {r['step']} | {r['val']['seen']['rot_err_deg']:.2f} | {r['val']['unseen']['rot_err_deg']:.2f} | "
+                  f"{r['val']['seen']['rot_err_safag_deg']:.2f} | {r['val']['unseen']['rot_err_safag_deg']:.2f} |"
+                  for r in card["val_curve"]]
+        lines.append("")
+    return lines
+
+
 def render(card: dict) -> str:
     from .evaluate import METHODS, format_table
 
@@ -106,7 +136,8 @@ def render(card: dict) -> str:
         f"- Command: `{meta.get('command')}`",
         f"- Machine: {meta.get('machine')} (no GPU in this session), 1 torch thread, shared with other jobs",
         f"- Steps: {meta.get('steps')} of batch {t['batch_size']} in {hours:.2f} h "
-        f"(recipe: {t['steps']} steps planned, lr {t['lr']}, cosine, axis warm-up {t['warmup_axis_steps']} steps"
+        f"(recipe: {t['steps']} steps planned, lr {t['lr']}, cosine, axis warm-up {t['warmup_axis_steps']} steps, "
+        f"candidate loss {t.get('candidate_loss', 'min')} over K, rotation distance {t.get('rot_distance', 'chordal')}"
         + (f", class weights {t['class_weights']}" if t.get("class_weights") else "")
         + (f", new modules at {t['new_module_lr_scale']} x lr" if t.get("new_module_lr_scale", 1.0) != 1.0 else "")
         + f"), seed {t['seed']}",
@@ -135,6 +166,7 @@ def render(card: dict) -> str:
         lines += [format_table(res["obb_baseline"], f"OBB baseline, {split}"), ""]
     lines += ["The network on one draw of points (no ensemble, no refiner), mean rotation error: "
               + ", ".join(f"{split} {res['network_one_draw']['mean']['rot_err_deg']:.2f} deg" for split, res in card["tables"].items()), ""]
+    lines += _val_lines(card)
     fs = card["fixed_set"]
     gap = ["| method | protocol | seen (deg) | unseen (deg) | paper seen / unseen (deg) |", "|---|---|---|---|---|"]
     for key, name in METHODS.items():

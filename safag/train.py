@@ -3,7 +3,8 @@
 OUT/config.json       resolved SafagConfig + TrainConfig + data path (written before step 1)
 OUT/last.pt           training checkpoint (weights, optimiser, step, RNG), every ckpt_every steps
 OUT/safag.pt          final weights + config (what `model test` and safag.load_model read)
-OUT/train_log.jsonl   one line per log_every steps: step, time, loss parts
+OUT/train_log.jsonl   one line per log_every steps: step, time, loss parts; and every val_every steps
+                      step and "val": the network's mean errors on the val sets' subsets (the val curve)
 
 Under torchrun (several processes, GPUs or nodes; docs/model.md) each rank trains its share of every global
 batch through DistributedDataParallel; rank 0 alone reads and writes OUT/ (safag/distributed.py).
@@ -164,6 +165,7 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
 
     parts = {}
     p_sample = sample_weights(data["cls"], tcfg.class_weights)
+    val_sets = val_subsets(tcfg.val_per_class) if world.main and tcfg.val_every > 0 else {}
     try:
         while step < tcfg.steps:
             for g in opt.param_groups:
@@ -188,6 +190,10 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
                 log.flush()
             if world.main and step % tcfg.ckpt_every == 0:
                 save_train()
+            if log is not None and val_sets and step % tcfg.val_every == 0:
+                log.write(json.dumps({"step": step, "val": val_point(model, val_sets)}) + "\n")
+                log.flush()
+                model.train()
             if progress:
                 progress(step, tcfg.steps, parts)
             if time_limit_s is not None and distributed.rank0_decides(time.time() - t0 > time_limit_s, world):
@@ -208,6 +214,32 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
     else:
         elapsed = elapsed0 + time.time() - t0
     return {"steps": step, "time_s": elapsed, "last": parts, "checkpoint": str(out / "safag.pt")}
+
+
+def val_subsets(per_class: int) -> dict:
+    """The first ``per_class`` samples of each class of the val sets `model data` wrote ({} when absent)."""
+    from .data import val_set_paths
+
+    out = {}
+    for split, path in val_set_paths().items():
+        if path.is_file():
+            d = load_npz(path)
+            idx = np.concatenate([np.nonzero(d["cls"] == c)[0][:per_class] for c in np.unique(d["cls"])])
+            out[split] = {k: d[k][idx] for k in ("points", "T_cp", "cls")}
+    return out
+
+
+def val_point(model, sets: dict) -> dict:
+    """The validation curve's point: mean rotation error over the classes (strict and SAFAG protocol,
+    deg) of the network on one draw of each sample, per val set."""
+    from . import evaluate
+
+    out = {}
+    for split, d in sets.items():
+        T, _ = evaluate.predict_dataset(model, d, post=False)
+        m = evaluate.score(T, d)["mean"]
+        out[split] = {"rot_err_deg": round(m["rot_err_deg"], 3), "rot_err_safag_deg": round(m["rot_err_safag_deg"], 3)}
+    return out
 
 
 def data_fingerprint(data: dict) -> str:

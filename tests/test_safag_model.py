@@ -228,3 +228,49 @@ def test_the_long_recipe_resume_checkpoint_can_be_committed():
     assert tcfg.candidate_loss == "mean" and tcfg.rot_distance == "angle"
     n = sum(p.numel() for p in SAFAG(cfg).parameters())
     assert 12 * n + 0.3e6 <= 20e6, n
+
+
+def test_the_val_curve_is_logged_from_the_val_sets(tmp_path, tiny_data, monkeypatch):
+    """With val sets where `model data` puts them, every val_every steps the log gets the network's
+    mean errors on their first val_per_class samples of each class (what the model card plots)."""
+    import safag.data as sd
+
+    monkeypatch.setattr(sd, "DATA_DIR", tmp_path / "data")
+    d = sd.load_npz(tiny_data)
+    for split in ("seen", "unseen"):
+        save_npz(tmp_path / "data" / f"val_{split}.npz", d)
+    tc = TrainConfig(steps=6, batch_size=6, log_every=3, val_every=3, val_per_class=1, ckpt_every=100)
+    train.run(tmp_path / "run", tiny_data, TINY, tc)
+    lines = [json.loads(l) for l in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    val = [l for l in lines if "val" in l]
+    assert [l["step"] for l in val] == [3, 6]
+    for l in val:
+        for split in ("seen", "unseen"):
+            assert 0.0 <= l["val"][split]["rot_err_safag_deg"] <= l["val"][split]["rot_err_deg"] <= 180.0
+    assert sum("loss" in l for l in lines) == 2  # the loss lines are unchanged
+
+
+def test_release_scores_the_test_sets_once_and_writes_the_card(tmp_path, tiny_data, monkeypatch):
+    """`model release` on a finished run: the checkpoint bundled, the test sets scored for both named
+    methods with intervals, the val figures and the run's val curve in the card (nothing in the repo touched)."""
+    import safag.checkpoint as sc
+    import safag.data as sd
+    from safag import release
+
+    monkeypatch.setattr(sd, "DATA_DIR", tmp_path / "data")
+    monkeypatch.setattr(sc, "DEFAULT_CHECKPOINT", tmp_path / "bundled" / "safag_default.pt")
+    monkeypatch.setattr(release, "HERE", tmp_path / "bundled")
+    d = sd.load_npz(tiny_data)
+    for name in ("val_seen", "val_unseen", "test_seen", "test_unseen", "test_seen_oblique", "test_unseen_oblique"):
+        save_npz(tmp_path / "data" / f"{name}.npz", d)
+    train.run(tmp_path / "run", tiny_data, TINY, TrainConfig(steps=4, batch_size=6, val_every=2, val_per_class=1))
+    card = release.run(tmp_path / "run", command="python cli.py model train ...")
+    assert set(card["tables"]) == {"seen", "unseen", "seen_oblique", "unseen_oblique"}
+    for res in card["tables"].values():
+        assert {"network", "network_refiner", "obb_baseline", "network_one_draw"} <= set(res)
+        lo, hi = res["network"]["mean"]["rot_err_deg_ci"]
+        assert lo <= res["network"]["mean"]["rot_err_deg"] <= hi
+    assert [r["step"] for r in card["val_curve"]] == [2, 4]
+    text = (tmp_path / "bundled" / "MODEL_CARD.md").read_text()
+    assert "## Validation" in text and "## Gap to the paper" in text and "SAFAG network + ensemble" in text
+    assert (tmp_path / "bundled" / "safag_default.json").is_file()
