@@ -98,6 +98,32 @@ def _data_sets(sets: dict) -> str:
     return "; ".join(one(k, v) for k, v in sets.items())
 
 
+# the paper's method where this model still departs from it (issue 16), until each is built and ablated
+NOT_BUILT = ("the final aggregation is the score-weighted mean of the (each refined) candidates near the best-scored "
+             "one, not the paper's learned linear combination of all candidates followed by a refinement head",
+             "no reconstruction auxiliary loss", "the symmetry net is not fed the predicted rotation (F_rot)",
+             "the axis warm-up tries the three frame axes per sample, not the paper's candidate losses with hypothetical axes")
+
+
+def _departures(card: dict) -> list:
+    """The card's list of what differs from the paper: the data, the network settings that differ
+    from SafagConfig's (the paper's) defaults, the training time, the parts of the method not built."""
+    from core.config import config_dict
+
+    from .config import SafagConfig
+
+    paper = config_dict(SafagConfig())
+    def differs(ours, theirs):
+        return list(ours) != list(theirs) if isinstance(theirs, (list, tuple)) else ours != theirs
+    reduced = [f"{k} {card['model'][k]} (paper {paper[k]})" for k in ("n_points", "widths", "support_num", "head_dim")
+               if k in card["model"] and differs(card["model"][k], paper[k])]
+    hours = (card["meta"].get("total_train_time_s") or card["meta"].get("train_time_s") or 0) / 3600
+    return ["- Data: our synthetic parts (six shape families per class, the L515's noise), not GAPartNet's objects.",
+            f"- Network: the CPU configuration, {', '.join(reduced) or 'as the paper'}.",
+            f"- Training: {hours:.1f} h on one CPU thread in all stages (the paper trains on a GPU).",
+            *(f"- Not built yet: {item}." for item in NOT_BUILT)]
+
+
 def _val_lines(card: dict) -> list:
     """The validation figures (full val sets, both methods) and the run's val curve (one draw, subsets)."""
     from .evaluate import METHODS, with_ci
@@ -177,8 +203,7 @@ def render(card: dict) -> str:
         "## Gap to the paper", "",
         "Mean rotation error over the nine classes (front views), on both protocols of CONVENTIONS.md; the paper's "
         "figures are on the SAFAG protocol.", "", *gap, "",
-        "The data differ (our synthetic parts, not GAPartNet), the network is reduced and the training is a small "
-        "fraction of the paper's, so the figures are not comparable one to one.", "",
+        "What stands between these figures and the paper's:", "", *_departures(card), "",
         "## Fixed check set", "",
         f"tests/test_safag_model.py regenerates {fs['per_class']} {fs['split']} samples per class (seed {fs['seed']}) and "
         f"expects mean rotation error {fs['rot_err_deg']:.2f} deg and translation {fs['trans_err_cm']:.2f} cm from this checkpoint.", "",
