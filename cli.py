@@ -638,7 +638,7 @@ def gt_pick(session: Path = typer.Argument(..., help="session folder with recon/
 def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoints, log)."),
                 data: Path = typer.Option(Path("runs/safag_data/train.npz"), help="Training set (.npz, `model data`)."),
                 config: Optional[Path] = typer.Option(None, help="JSON {\"model\": {...}, \"train\": {...}} overrides."),
-                steps: Optional[int] = typer.Option(None, help="Training steps (default: the config's)."),
+                steps: Optional[int] = typer.Option(None, help="Training steps (default: the config's; with --resume, the run's own)."),
                 device: str = typer.Option("cpu", help="cpu or cuda."),
                 resume: bool = typer.Option(False, help="Continue the run in --out from its last checkpoint."),
                 time_limit_min: Optional[float] = typer.Option(None, help="Stop (and save) after this many minutes."),
@@ -657,12 +657,13 @@ def model_train(out: Path = typer.Option(..., help="Run folder (config, checkpoi
     bar = tqdm(total=tcfg.steps, desc="train", unit="step", disable=not main)
 
     def progress(step, total, parts):
-        bar.n = step
+        bar.total, bar.n = total, step  # a resumed run's total is its own
         bar.set_postfix(loss=f"{parts['loss']:.3f}", rot=f"{parts['rot']:.3f}", refresh=False)
         bar.refresh()
 
     try:
-        res = train.run(out, data, cfg, tcfg, device=device, resume=resume, progress=progress,
+        # a resumed run keeps its own settings and planned steps unless --steps changes them
+        res = train.run(out, data, cfg, None if resume and steps is None else tcfg, device=device, resume=resume, progress=progress,
                         time_limit_s=None if time_limit_min is None else 60 * time_limit_min, init=init)
     finally:
         bar.close()

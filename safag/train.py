@@ -52,10 +52,11 @@ def _lr(step: int, tcfg: TrainConfig) -> float:
     return float(tcfg.lr * warm * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(step, tcfg.steps) / tcfg.steps))))
 
 
-def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig = TrainConfig(),
+def run(out_dir, data_path, cfg: SafagConfig = SafagConfig(), tcfg: TrainConfig | None = None,
         device: str = "cpu", resume: bool = False, progress=None, time_limit_s: float | None = None,
         init=None) -> dict:
-    """Train for ``tcfg.steps`` steps (continuing from OUT/last.pt when ``resume``).
+    """Train for ``tcfg.steps`` steps (default TrainConfig()), or with ``resume`` continue OUT/last.pt
+    with the run's saved settings to ``tcfg.steps`` (``tcfg`` None: the run's own planned steps).
 
     ``init``: a SAFAG checkpoint whose weights start the run (fine-tuning); its architecture must be
     ``cfg``'s (settings that only change training, such as ``fixed_noise``, may differ).
@@ -90,9 +91,10 @@ def _starting_point(out: Path, cfg: SafagConfig, tcfg: TrainConfig, resume: bool
         ck = read_checkpoint(last)
         saved = json.loads((out / "config.json").read_text())
         cfg = saved_config(saved["model"])
-        tcfg = saved_train_config({**saved["train"], "steps": tcfg.steps})
+        tcfg = saved_train_config({**saved["train"], **({"steps": tcfg.steps} if tcfg is not None else {})})
     elif last.exists():
         raise ToolkitError(f"{last}: a training run is already here; pass --resume to continue it or choose a new --out")
+    tcfg = tcfg if tcfg is not None else TrainConfig()
     init_sd = _init_weights(init, cfg) if init is not None and not resume else None
     return cfg, tcfg, ck, saved, init_sd
 
@@ -100,11 +102,11 @@ def _starting_point(out: Path, cfg: SafagConfig, tcfg: TrainConfig, resume: bool
 def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s, init) -> dict:
     """``run`` as this process of ``world`` (distributed.World: one process, or one rank under torchrun)."""
     device = world.device
-    torch.set_num_threads(tcfg.threads)
     data = load_npz(data_path)
     last = out / "last.pt"
     cfg, tcfg, ck, saved, init_sd = distributed.from_rank0(lambda: _starting_point(out, cfg, tcfg, resume, init),
                                                            world)
+    torch.set_num_threads(tcfg.threads)
     share = distributed.rank_slice(tcfg.batch_size, world)  # refused here, before anything is written
     if resume:
         init = saved.get("init")  # the run's own start, kept in config.json

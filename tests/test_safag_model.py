@@ -68,7 +68,8 @@ def test_an_interrupted_run_resumes_to_the_uninterrupted_weights(tmp_path, tiny_
     with pytest.raises(ToolkitError, match="not the training set"):
         train.run(tmp_path / "cut", tmp_path / "other.npz", TINY, TrainConfig(steps=24), resume=True)
     assert (tmp_path / "cut" / "last.pt").read_bytes() == last
-    train.run(tmp_path / "cut", tiny_data, TINY, TrainConfig(steps=24), resume=True)
+    # no steps given: the run's own planned 24 (not TrainConfig's default)
+    assert train.run(tmp_path / "cut", tiny_data, TINY, None, resume=True)["steps"] == 24
     whole = torch.load(tmp_path / "whole" / "safag.pt", weights_only=True)["state_dict"]
     cut = torch.load(tmp_path / "cut" / "safag.pt", weights_only=True)["state_dict"]
     for k, v in whole.items():  # the same float operations in the same order: equal up to rounding
