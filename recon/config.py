@@ -72,8 +72,8 @@ class ReconConfig:
     icp_iterations: PerStage = (30, 30)
     """Iterations of the two ICP stages."""
     tukey_k_m: PositiveFloat = 0.02
-    """Tukey loss parameter of the robust kernel (paper: k = 0.02); tracking's coarse stage, loop and
-    skip edges and the refinement use it."""
+    """Tukey loss parameter of the robust kernel (paper: k = 0.02); tracking's coarse stage (and a loop
+    edge's, which runs tracking's two stages), skip edges and the refinement use it."""
     tukey_k_fine_m: float | None = 0.005
     """Tukey parameter of tracking's fine stage (None: tukey_k_m). Beyond the paper: with k = 2 cm in
     both stages the tracked orbit came out 0.3 % small (a similarity fit of the drawer cabinet's

@@ -14,7 +14,7 @@ NORMAL_WEIGHTINGS = ("area", "none")
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Settings of safag/refine (docs/model.md "Refiner"); which rules a class uses: core/gapart.py."""
+    """Settings of safag/refine (docs/model.md "Inference: the ensemble and the refiner"); which rules a class uses: core/gapart.py."""
     max_points: PositiveInt = 4096     # points read per part (a seeded draw): 4096 give a plane to ~0.1 deg
     normal_weighting: str = "area"     # plane fit weights: "area" (each pixel's surface area) or "none"
     normal_k: PositiveInt = 16         # neighbours of the local normals the area weights use
