@@ -759,7 +759,8 @@ def model_calibrate(checkpoint: Path = typer.Option(..., help="A trained checkpo
 @model_app.command("release")
 @user_errors
 def model_release(run: Path = typer.Option(..., help="A finished `model train` run folder."),
-                  command: str = typer.Option("", help="The training command, for the model card.")):
+                  command: str = typer.Option("", help="The training command, for the model card."),
+                  threads: int = typer.Option(1, help="torch threads (more only on a machine nothing else runs on).")):
     """Bundle a run as the default checkpoint and write its model card (measured test tables).
 
     Example: python cli.py model release --run runs/safag_v2 --command "python cli.py model train --out runs/safag_v2"
@@ -768,7 +769,7 @@ def model_release(run: Path = typer.Option(..., help="A finished `model train` r
 
     from safag import release
 
-    torch.set_num_threads(1)  # see `model test --threads`
+    torch.set_num_threads(threads)  # see `model test --threads`
     card = release.run(run, command=command)
     s, u = card["tables"]["seen"]["network"]["mean"], card["tables"]["unseen"]["network"]["mean"]
     typer.echo(f"bundled {card['size_mb']:.1f} MB; mean rot err seen {s['rot_err_deg']:.2f} deg, unseen {u['rot_err_deg']:.2f} deg")

@@ -125,8 +125,10 @@ METHODS = {"network": "SAFAG network + ensemble", "network_refiner": "SAFAG netw
 def score_methods(model, data: dict) -> dict:
     """Both named methods of METHODS scored on ``data``: the network with its point-subset ensemble
     (the headline), and the same poses through the refiner's rules."""
+    from .refine import refine_poses
+
     T_net, axis = predict_dataset(model, data, post=False, subsets=model.subsets)
-    T_ref, _ = predict_dataset(model, data)
+    T_ref = refine_poses(T_net, data["points"], [CLASS_NAMES[c] for c in data["cls"]], model.refine_cfg, model.hinge_probe)
     return {"network": score(T_net, data, axis), "network_refiner": score(T_ref, data, axis)}
 
 
