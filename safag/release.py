@@ -34,7 +34,8 @@ def run(run_dir, command: str = "", machine: str = "") -> dict:
     if cfg_run.get("init"):  # a fine-tuning run: keep the first stage's record, count its time too
         from .checkpoint import read_checkpoint
 
-        meta = chain_stages(meta, cfg_run["init"], read_checkpoint(cfg_run["init"]).get("meta", {}))
+        first = cfg_run.get("init_meta") or read_checkpoint(cfg_run["init"]).get("meta", {})  # the record kept at its start
+        meta = chain_stages(meta, cfg_run["init"], first)
     save_checkpoint(DEFAULT_CHECKPOINT, model, meta=meta)
     if DEFAULT_CHECKPOINT.stat().st_size > 20e6:
         raise ToolkitError(f"{DEFAULT_CHECKPOINT}: {DEFAULT_CHECKPOINT.stat().st_size / 1e6:.1f} MB, over the 20 MB limit")

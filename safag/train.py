@@ -118,11 +118,14 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
         raise ToolkitError(f"{data_path}: not the training set this run started on (its fingerprint differs from "
                            f"{out / 'config.json'}'s); regenerate it with the same code and seeds, or start a new --out")
     if world.main:
+        # the --init checkpoint's record, kept: its file may be replaced (a release overwrites the bundled one)
+        init_meta = saved.get("init_meta") if resume else None if init is None else read_checkpoint(init).get("meta", {})
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out / "config.json", {"model": config_dict(cfg), "train": config_dict(tcfg),
                                                 "data": str(data_path), "n_samples": int(len(data["cls"])),
                                                 "data_fingerprint": fingerprint,
-                                                "init": None if init is None else str(init), "silenced": silenced})
+                                                "init": None if init is None else str(init), "init_meta": init_meta,
+                                                "silenced": silenced})
     torch.manual_seed(tcfg.seed)
     model = SAFAG(cfg).to(device)
     named = list(model.named_parameters())

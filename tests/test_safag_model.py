@@ -89,7 +89,10 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_architecture(tmp_
     log_b = [json.loads(l) for l in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
     # the fine-tuning run begins near where the first one ended, far below a fresh start
     assert np.mean([r["rot"] + r["trans"] for r in log_b]) < 0.7 * np.mean([r["rot"] + r["trans"] for r in log_a[:5]])
-    assert json.loads((tmp_path / "b" / "config.json").read_text())["init"] == str(tmp_path / "a" / "safag.pt")
+    saved = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert saved["init"] == str(tmp_path / "a" / "safag.pt")
+    # the start's record is kept with the run (a release may overwrite the file it came from)
+    assert saved["init_meta"]["steps"] == 60
     other = SafagConfig(**{**TINY.__dict__, "widths": (8, 8, 16, 16, 16)})
     with pytest.raises(ToolkitError, match="widths"):
         train.run(tmp_path / "c", tiny_data, other, tc, init=tmp_path / "a" / "safag.pt")
