@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -180,6 +181,24 @@ def deaf_to_interrupts(world: World):
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def termination_as_interrupt(world: World):
+    """One process: SIGTERM (a scheduler's stop, `kill`) raises KeyboardInterrupt inside, so the run
+    saves as it does on Ctrl-C (a job started in the background ignores SIGINT). Under torchrun the
+    launcher owns the workers' signals: left as they are."""
+    if world.distributed or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class _AllReduceSum(torch.autograd.Function):

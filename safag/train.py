@@ -171,47 +171,48 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
     parts = {}
     p_sample = sample_weights(data["cls"], tcfg.class_weights)
     val_sets = val_subsets(tcfg.val_per_class) if world.main and tcfg.val_every > 0 else {}
-    try:
-        while step < tcfg.steps:
-            for g in opt.param_groups:
-                g["lr"] = _lr(step, tcfg) * g.get("lr_scale", 1.0)
-            idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False, p=p_sample)
-            pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device, share)
-            outp = net(pts, cls)
-            # a rank's share needs the global batch's classes for its class-averaged terms (losses.total_loss)
-            batch_cls = torch.as_tensor(data["cls"][idx], dtype=torch.int64, device=device) \
-                if world.distributed else None
-            loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step, batch_cls)
-            parts = distributed.mean_over_ranks(parts, world)
-            if not np.isfinite(parts["loss"]):  # the global batch's loss: every rank stops at the same step
-                raise ToolkitError(f"training diverged at step {step} (loss {parts['loss']}); lower --lr or resume from {last}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-            opt.step()
-            step += 1
-            if log is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):
-                log.write(json.dumps({"step": step, "time_s": round(elapsed0 + time.time() - t0, 1), **parts}) + "\n")
-                log.flush()
-            if world.main and step % tcfg.ckpt_every == 0:
-                save_train()
-            if log is not None and val_sets and step % tcfg.val_every == 0:
-                log.write(json.dumps({"step": step, "val": val_point(model, val_sets)}) + "\n")
-                log.flush()
-                model.train()
-            if progress:
-                progress(step, tcfg.steps, parts)
-            if time_limit_s is not None and distributed.rank0_decides(time.time() - t0 > time_limit_s, world):
-                break
-    except KeyboardInterrupt:
-        if world.main:
-            with distributed.deaf_to_interrupts(world):
-                save_train()  # an interrupted run resumes from here ...
-                save_final()  # ... and its weights so far are usable
-        raise
-    finally:
-        if log is not None:
-            log.close()
+    with distributed.termination_as_interrupt(world):  # SIGTERM saves as Ctrl-C does
+        try:
+            while step < tcfg.steps:
+                for g in opt.param_groups:
+                    g["lr"] = _lr(step, tcfg) * g.get("lr_scale", 1.0)
+                idx = rng.choice(len(data["cls"]), tcfg.batch_size, replace=False, p=p_sample)
+                pts, R, t, cls = batch_tensors(data, idx, cfg.n_points, rng, device, share)
+                outp = net(pts, cls)
+                # a rank's share needs the global batch's classes for its class-averaged terms (losses.total_loss)
+                batch_cls = torch.as_tensor(data["cls"][idx], dtype=torch.int64, device=device) \
+                    if world.distributed else None
+                loss, parts = total_loss(outp, pts, R, t, cls, cfg, tcfg, step, batch_cls)
+                parts = distributed.mean_over_ranks(parts, world)
+                if not np.isfinite(parts["loss"]):  # the global batch's loss: every rank stops at the same step
+                    raise ToolkitError(f"training diverged at step {step} (loss {parts['loss']}); lower --lr or resume from {last}")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+                opt.step()
+                step += 1
+                if log is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):
+                    log.write(json.dumps({"step": step, "time_s": round(elapsed0 + time.time() - t0, 1), **parts}) + "\n")
+                    log.flush()
+                if world.main and step % tcfg.ckpt_every == 0:
+                    save_train()
+                if log is not None and val_sets and step % tcfg.val_every == 0:
+                    log.write(json.dumps({"step": step, "val": val_point(model, val_sets)}) + "\n")
+                    log.flush()
+                    model.train()
+                if progress:
+                    progress(step, tcfg.steps, parts)
+                if time_limit_s is not None and distributed.rank0_decides(time.time() - t0 > time_limit_s, world):
+                    break
+        except KeyboardInterrupt:
+            if world.main:
+                with distributed.deaf_to_interrupts(world):
+                    save_train()  # an interrupted run resumes from here ...
+                    save_final()  # ... and its weights so far are usable
+            raise
+        finally:
+            if log is not None:
+                log.close()
     if world.main:
         save_train()
         elapsed = save_final()

@@ -278,3 +278,31 @@ def test_release_scores_the_test_sets_once_and_writes_the_card(tmp_path, tiny_da
     text = (tmp_path / "bundled" / "MODEL_CARD.md").read_text()
     assert "## Validation" in text and "## Gap to the paper" in text and "SAFAG network + ensemble" in text
     assert (tmp_path / "bundled" / "safag_default.json").is_file()
+
+
+def test_sigterm_saves_the_run_like_ctrl_c(tmp_path, tiny_data):
+    """A run started in the background (where SIGINT is ignored) and stopped with SIGTERM, as a
+    scheduler or `kill` stops it, leaves last.pt and safag.pt, and --resume continues it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "recipe.json").write_text(json.dumps({"model": {k: list(v) if isinstance(v, tuple) else v
+                                                                for k, v in TINY.__dict__.items()},
+                                                      "train": {"steps": 100000, "batch_size": 6, "ckpt_every": 100000}}))
+    cmd = [sys.executable, "cli.py", "model", "train", "--out", str(tmp_path / "run"), "--data", str(tiny_data),
+           "--config", str(tmp_path / "recipe.json")]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    log = tmp_path / "run" / "train_log.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (log.is_file() and log.read_text().count("\n") >= 2):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode != 0  # stopped, not finished
+    step = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["train"]["step"]
+    assert step >= 20 and (tmp_path / "run" / "safag.pt").is_file()
+    res = train.run(tmp_path / "run", tiny_data, TINY, TrainConfig(steps=step + 2), resume=True)
+    assert res["steps"] == step + 2
