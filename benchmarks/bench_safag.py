@@ -19,6 +19,7 @@ from pathlib import Path
 
 
 from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
+from safag.data import per_class_subset
 
 ABLATIONS = [  # (name, model overrides, what the paper compares)
     ("full (HyperS3, symmetry-aware, K=64, N_eq=36)", {}),
@@ -31,13 +32,6 @@ ABLATIONS = [  # (name, model overrides, what the paper compares)
 ]
 # the small network the ablations train (equal budget each; the bundled model is larger)
 ABLATION_MODEL = {"n_points": 128, "widths": (32, 32, 64, 64, 128), "head_dim": 128, "support_num": 3}
-
-
-def _subset(data: dict, per_class: int) -> dict:
-    import numpy as np
-
-    idx = np.concatenate([np.nonzero(data["cls"] == c)[0][:per_class] for c in np.unique(data["cls"])])
-    return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
 
 
 
@@ -111,7 +105,7 @@ def ablations(steps: int, per_class: int, variants=None, merge: bool = False) ->
     from safag.config import SafagConfig, TrainConfig
     from safag.data import DATA_DIR, load_npz, val_set_paths
 
-    test = _subset(load_npz(val_set_paths()["seen"]), per_class)
+    test = per_class_subset(load_npz(val_set_paths()["seen"]), per_class)
     budget = {"steps": steps, "model": {k: list(v) if isinstance(v, tuple) else v for k, v in ABLATION_MODEL.items()},
               "test_per_class": per_class}
     data = {}
@@ -172,7 +166,7 @@ def curve(paths, per_class: int) -> tuple:
         model, _ = load_checkpoint(p)
         r = {}
         for split in ("seen", "unseen"):
-            d = _subset(load_npz(val_set_paths()[split]), per_class)
+            d = per_class_subset(load_npz(val_set_paths()[split]), per_class)
             T, axis = evaluate.predict_dataset(model, d, post=False)
             r[split] = evaluate.score(T, d, axis)["mean"]
         data.append({"checkpoint": str(p), "step": step, "train_s": secs, **r})
@@ -286,14 +280,14 @@ def diagnose(paths) -> tuple:
     sets = {s: load_npz(p) for s, p in val_set_paths().items()}
     train = load_npz(DATA_DIR / "train.npz")
 
-    def cls_subset(d, k):
+    def clsper_class_subset(d, k):
         i = np.nonzero(d["cls"] == k)[0]
         return {kk: (v[i] if hasattr(v, "shape") else [v[j] for j in i]) for kk, v in d.items()}
 
     # 1. is the hinge side in the data? label: is the true free edge (+y) on the +y side of the frame
     # the points and camera give; a 50/50 coin by construction (hinge_plus_y) when nothing shows it
     def probe_xy(d):
-        d = cls_subset(d, door)
+        d = clsper_class_subset(d, door)
         X, F = _hinge_features(d["points"])
         y = np.array([float(R[:, 1] @ f[:, 1] > 0) for R, f in zip(d["T_cp"][:, :3, :3], F)])
         return X, y
@@ -339,7 +333,7 @@ def diagnose(paths) -> tuple:
         model = models[str(p)]
         rec, lines = {}, []
         for split, d in sets.items():
-            dd = cls_subset(d, door)
+            dd = clsper_class_subset(d, door)
             T, _ = evaluate.predict_dataset(model, dd, post=False)
             Tb = np.stack([obb_pose(x, "hinge_door") for x in dd["points"]])
             for who, TT in (("SAFAG", T), ("OBB", Tb)):
@@ -348,7 +342,7 @@ def diagnose(paths) -> tuple:
                 rec[f"hinge_door_{split}_{who}"] = {"rot_err_deg": float(e), "modes": m}
                 lines.append(f"| hinge_door | {split} | {who} | {e:.1f} | " + " | ".join(f"{100 * v:.0f}%" for v in m.values()) + " |")
         # what the annotation-free mirror loss charges at each equivalent (train doors, the model's planes)
-        dd = cls_subset(train, door)
+        dd = clsper_class_subset(train, door)
         sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=False)
         pts = torch.tensor(dd["points"][:64][:, sel])
         R = torch.tensor(dd["T_cp"][:64, :3, :3], dtype=torch.float32)
@@ -359,7 +353,7 @@ def diagnose(paths) -> tuple:
             pairs = pair_scores_from_chamfer(mirror_chamfer(pp, mirror_axes(o["n1"], o["n2"])), model.cfg.chamfer_tau)
             axes = mirror_axes(o["n1"], o["n2"]).abs().argmax(1)  # part axis nearest each normal
         # how the candidates and their scores split between the two hinge sides (seen test doors)
-        dd = cls_subset(sets["seen"], door)
+        dd = clsper_class_subset(sets["seen"], door)
         with torch.no_grad():
             o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))
         Rg = torch.tensor(dd["T_cp"][:, :3, :3], dtype=torch.float32)
@@ -378,7 +372,7 @@ def diagnose(paths) -> tuple:
         arows = []
         for split, d in sets.items():
             for cname in ("slider_lid", "slider_button"):
-                dd = cls_subset(d, CLASS_NAMES.index(cname))
+                dd = clsper_class_subset(d, CLASS_NAMES.index(cname))
                 sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=dd["points"].shape[1] < model.cfg.n_points)
                 with torch.no_grad():
                     o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))
@@ -477,7 +471,7 @@ def refine_grid(per_class_train: int = 250) -> tuple:
 
     model, ck = load_checkpoint()
     train_path = DATA_DIR / "train.npz"  # the hinge probe's doors
-    sets = {f"val_{name}": _subset(load_npz(path), per_class_train) for name, path in val_set_paths().items()}
+    sets = {f"val_{name}": per_class_subset(load_npz(path), per_class_train) for name, path in val_set_paths().items()}
     select = tuple(sets)
     cols_md = " | ".join(sets) + " | score"
     names = {k: [CLASS_NAMES[c] for c in d["cls"]] for k, d in sets.items()}

@@ -224,15 +224,9 @@ def _run(world, out: Path, data_path, cfg, tcfg, resume, progress, time_limit_s,
 
 def val_subsets(per_class: int) -> dict:
     """The first ``per_class`` samples of each class of the val sets `model data` wrote ({} when absent)."""
-    from .data import val_set_paths
+    from .data import per_class_subset, val_set_paths
 
-    out = {}
-    for split, path in val_set_paths().items():
-        if path.is_file():
-            d = load_npz(path)
-            idx = np.concatenate([np.nonzero(d["cls"] == c)[0][:per_class] for c in np.unique(d["cls"])])
-            out[split] = {k: d[k][idx] for k in ("points", "T_cp", "cls")}
-    return out
+    return {split: per_class_subset(load_npz(path), per_class) for split, path in val_set_paths().items() if path.is_file()}
 
 
 def val_point(model, sets: dict) -> dict:
