@@ -120,6 +120,11 @@ class ReconConfig:
     stayed lost every frame paid it (docs/recon.md, Bounded cost and memory)."""
     relocalise_min_fitness: Fraction = 0.6
     """A re-localisation is accepted only with at least this fitness (a wrong one derails the rest)."""
+    relocalise_max_violation: Fraction = 0.05
+    """A re-localisation (and a resume after dropped frames) is rejected when more than this share of
+    the keyframe's points the camera could see lie in front of what it sees (free-space check,
+    odometry.free_space_violation): tracked poses leave 0.1-1 %, a frame of another object posed
+    onto a drawer cabinet's map 18 % (docs/recon.md, pipeline step 5)."""
     max_lost_fraction: Fraction = 0.2
     """Tracking is reported as poor (a loud warning, recorded, labels flagged) when more than this
     share of frames was re-localised or dropped."""

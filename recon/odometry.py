@@ -145,6 +145,34 @@ def global_register(src: TrackingCloud, tgt: TrackingCloud, cfg: ReconConfig) ->
     return np.asarray(res.transformation)
 
 
+def free_space_violation(pts_c: np.ndarray, model_pts_c: np.ndarray, bin_rad: float, tol_m: float) -> float:
+    """Share of the model's points that lie in front of the surface the camera sees, of those it
+    could see: the camera's points ``pts_c`` (N, 3) and the model's ``model_pts_c`` (M, 3), both in
+    the camera frame, metres, are binned by ray direction (x / z, y / z in bins of ``bin_rad``); a
+    model point in a bin the camera saw is in front when nearer than the nearest seen depth by more
+    than ``tol_m``, consistent when within ``tol_m`` of it (farther: occluded, not counted). A static
+    scene seen from the right pose leaves ~1 % in front (noise at depth edges); a frame of another
+    object posed onto the map leaves map surface where the camera saw through it (docs/recon.md,
+    pipeline step 5). Returns 0 when nothing is comparable."""
+    def ray_bins(p: np.ndarray) -> np.ndarray:
+        uv = np.floor(p[:, :2] / p[:, 2:3] / bin_rad).astype(np.int64)
+        return uv[:, 0] * 2_000_003 + uv[:, 1]
+
+    seen = pts_c[pts_c[:, 2] > 0]
+    model = model_pts_c[model_pts_c[:, 2] > 0]
+    if len(seen) == 0 or len(model) == 0:
+        return 0.0
+    bins, inverse = np.unique(ray_bins(seen), return_inverse=True)
+    z_seen = np.full(len(bins), np.inf)
+    np.minimum.at(z_seen, inverse, seen[:, 2])
+    model_bins = ray_bins(model)
+    at = np.clip(np.searchsorted(bins, model_bins), 0, len(bins) - 1)
+    hit = bins[at] == model_bins
+    dz = model[hit, 2] - z_seen[at[hit]]
+    front, near = int(np.sum(dz < -tol_m)), int(np.sum(np.abs(dz) <= tol_m))
+    return front / (front + near) if front + near else 0.0
+
+
 def nearest_keyframes(eyes_w: np.ndarray, eye_w: np.ndarray, n: int) -> list[int]:
     """Ids of the ``n`` keyframes whose camera centres (K, 3), world frame, lie nearest ``eye_w``
     (3,), nearest first (equal distances: the newer first). O(K) per call; K stays in the hundreds."""
@@ -263,7 +291,8 @@ class Tracker:
         # is a re-localisation and needs its fitness (a frame of another object that fitted 0.28
         # after 21 lost frames was taken, and the rest of the session followed it: ATE 293 mm)
         resume = cfg.relocalise_min_fitness if gap > 1 else None
-        failed = not self._good(r, resume) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
+        failed = (not self._good(r, resume) or step_m > cfg.max_step_m or step_deg > cfg.max_step_deg
+                  or (gap > 1 and not self._sees_map(cloud, kid, r.T_ts)))
         if failed and self._lost_since is None:
             self._lost_since = pos
         if failed or r.fitness < cfg.relocalise_min_fitness:  # lost, or a doubtful local minimum
@@ -307,6 +336,25 @@ class Tracker:
         step_m, step_deg = _step(inv_T(self.keyframes[kid].T_wc) @ T_prior, r.T_ts)
         return step_m <= self.cfg.max_step_m and step_deg <= self.cfg.max_step_deg
 
+    def _sees_map(self, cloud: TrackingCloud, kid: int, T_kc: np.ndarray) -> bool:
+        """The free-space check of a re-localised pose ``T_kc`` (frame -> keyframe ``kid``): at most
+        relocalise_max_violation of the keyframe's coarse points that fall in the frame's crop box
+        lie in front of what the frame sees (``free_space_violation``; bins of one coarse voxel at
+        the frame's median depth, tolerance three coarse voxels, the RANSAC inlier distance)."""
+        cfg = self.cfg
+        seen = np.asarray(cloud.coarse.points)
+        seen = seen[seen[:, 2] > 0]
+        if len(seen) == 0:  # nothing in front of the camera to compare with (only in synthetic tests)
+            return True
+        T_ck = inv_T(T_kc)
+        model = np.asarray(self.keyframes[kid].cloud.coarse.points) @ T_ck[:3, :3].T + T_ck[:3, 3]
+        x, y, z = model.T
+        box = ((z >= cfg.depth_min_m) & (z <= cfg.depth_max_m) & (x >= cfg.crop_x_m[0]) & (x <= cfg.crop_x_m[1])
+               & (y >= cfg.crop_y_m[0]) & (y <= cfg.crop_y_m[1]))
+        v = 2 * cfg.track_voxel_m
+        violation = free_space_violation(seen, model[box], v / float(np.median(seen[:, 2])), 3 * v)
+        return violation <= cfg.relocalise_max_violation
+
     def relocalise_candidates(self, T_prior: np.ndarray) -> list[int]:
         """The keyframes a failing frame is retried against: the relocalise_keyframes whose cameras
         are nearest the predicted camera centre (``nearest_keyframes``), nearest first. The newest
@@ -344,7 +392,8 @@ class Tracker:
             best = None
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
                 r = register(cloud, kf.cloud, T_init, None, cfg)
-                ok = self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
+                ok = (self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
+                      and self._sees_map(cloud, kid, r.T_ts))
                 if ok and (best is None or r.fitness > best.fitness):
                     best = r
             if best is not None:
@@ -358,6 +407,7 @@ class Tracker:
         self._global_at, self.global_registrations = self._pos, self.global_registrations + 1
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
-        if self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio:
+        if (self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
+                and self._sees_map(cloud, kid, r.T_ts)):
             return kid, r
         return None, None
