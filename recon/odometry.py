@@ -384,20 +384,24 @@ class Tracker:
         """Retry against the nearest keyframes (``relocalise_candidates``) from the prediction and
         from each keyframe's own pose, then, within the budget (``global_allowed``), globally (FPFH +
         RANSAC): against the nearest the first time since tracking was lost, then against keyframes
-        spread over the whole map (``spread_keyframe``). Returns (keyframe id, IcpResult) or (None, None)."""
+        spread over the whole map (``spread_keyframe``). The fittest acceptable pose over all the
+        candidates wins, not the nearest keyframe's: a box seen on two flat faces also fits the map
+        turned 90 deg, and after a long loss the nearest keyframes may be the ones that see it so
+        (lost-stretch session: the nearest gave fitness 0.81 at 0.79 m off, a farther one 0.99 at
+        11 mm; docs/recon.md). Returns (keyframe id, IcpResult) or (None, None)."""
         cfg = self.cfg
         ids = self.relocalise_candidates(T_prior)
-        for kid in ids:  # nearest first; the first keyframe that gives an acceptable pose wins
+        best_kid, best = None, None
+        for kid in ids:
             kf = self.keyframes[kid]
-            best = None
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
                 r = register(cloud, kf.cloud, T_init, None, cfg)
                 ok = (self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
                       and self._sees_map(cloud, kid, r.T_ts))
                 if ok and (best is None or r.fitness > best.fitness):
-                    best = r
-            if best is not None:
-                return kid, best
+                    best_kid, best = kid, r
+        if best is not None:
+            return best_kid, best
         if not ids or not self.global_allowed():
             return None, None
         # the first global registration since tracking was lost goes to the nearest keyframe; the

@@ -63,3 +63,25 @@ def test_a_relocalisation_that_leaves_map_surface_in_front_is_rejected(monkeypat
     assert resume(wall).T_wc is None
     assert resume(wall, relocalise_max_violation=1.0).T_wc is not None  # refused by the check alone
     assert np.allclose(resume(keyframe_pts).T_wc, np.eye(4))
+
+
+def test_the_fittest_relocalisation_wins_not_the_nearest_keyframe(monkeypatch):
+    """Lost, three keyframes near the prediction: the nearest fits at 0.81 (a box's flat faces seen
+    turned 90 deg), a farther one at 0.99 (registration stubbed, fitness by target keyframe): the
+    frame is re-localised against the farther one."""
+    tracker = Tracker(ReconConfig())
+    for k, x in enumerate((0.0, 0.05, 0.10)):
+        T = np.eye(4)
+        T[0, 3] = x
+        tracker.keyframes.append(Keyframe(k, T, _cloud(np.full((600, 3), k, float))))
+    tracker._last = (0, np.eye(4))
+    fitness = {0: 0.81, 1: 0.5, 2: 0.99}
+    lost = odometry.IcpResult(np.eye(4), 0.1, 0.02, 0.05, False)
+
+    def fake_register(src, tgt, T_init, T_prior, cfg):
+        k = int(np.asarray(tgt.fine.points)[0, 0])
+        return lost if T_prior is not None else odometry.IcpResult(np.eye(4), fitness[k], 0.003, 0.05, False)
+
+    monkeypatch.setattr(odometry, "register", fake_register)
+    out = tracker.track(1, _cloud(np.zeros((600, 3))))  # at the camera: no depth for the free-space check
+    assert "keyframe 2 " in out.relocalised and out.fitness == 0.99
