@@ -109,10 +109,10 @@ class LabelConfig:
     write_masks: bool = True
     write_bop: bool = True
     # label uncertainty (docs/uncertainty.md): each link's raw covariance times its factor squared
-    uncertainty_scales: tuple = (6.50, 0.154, 1.0)  # sd factors of T_wc, T_wo, T_op (fitted: bench_uncertainty.py)
-    uncertainty_floor: tuple = (0.0749, 0.423)  # (deg, mm): sd of an isotropic floor in the camera frame (fitted)
-    uncertainty_inflation: tuple = (0.422, 0.454)  # (rotation, translation) sd factors that make 95 % hold (fitted)
-    uncertainty_depth_scale: float = 0.863  # sd factor of the error the frame's own depth measures (fitted; 0: not used)
+    uncertainty_scales: tuple = (5.51, 0.115, 1.0)  # sd factors of T_wc, T_wo, T_op (fitted: bench_uncertainty.py)
+    uncertainty_floor: tuple = (0.0806, 0.437)  # (deg, mm): sd of an isotropic floor in the camera frame (fitted)
+    uncertainty_inflation: tuple = (0.417, 0.460)  # (rotation, translation) sd factors that make 95 % hold (fitted)
+    uncertainty_depth_scale: float = 0.871  # sd factor of the error the frame's own depth measures (fitted; 0: not used)
     depth_fit_min_px: int = 500      # fewer object pixels agreeing with the measured depth: no depth term
     refine_to_depth: bool = False    # move each frame's labels by what its depth measures (docs/uncertainty.md)
     refine_max_mm: float = 10.0      # ... unless the object's centre would move more than this
