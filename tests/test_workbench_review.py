@@ -80,7 +80,9 @@ def test_review_page_in_a_browser(tmp_path):
             press = lambda name: page.get_by_role("button", name=name, exact=True).dispatch_event(  # noqa: E731
                 "click", timeout=90_000)
             press("Next")
-            wait_for(lambda: page_state.current == 1, what="frame 1")
+            # the frame's text is set last: the note's reset for the new frame is done (typing sooner
+            # raced it on a loaded machine, and the reset wiped the typed note)
+            wait_for(lambda: page_state.info.content.startswith("### frame 1:"), what="frame 1")
             # viser's label points at another element than its input: find the input beside the label
             note = page.locator("xpath=//label[text()='note']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input")
             fill_until(note, "box off", lambda: page_state.note.value == "box off", what="the note")

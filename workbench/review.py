@@ -165,11 +165,12 @@ class ReviewPage:
         if int(self.slider.value) != k:
             self.slider.value = k
         i = self.index
+        # the note first: a note typed while the images below render is kept, not reset after it
+        self.note.value = (self.decisions.get(i) or {}).get("note", "")
         self.colour.image = colour_view(self.session, self.labels, self.pos[i], i)
         self.mask.image = mask_view(self.session, self.labels, self.pos[i], i)
         self.plot.image = residual_plot(self.labels, self.decisions, i)
-        self.info.content = frame_text(self.labels, i, self.decisions.get(i))
-        self.note.value = (self.decisions.get(i) or {}).get("note", "")
+        self.info.content = frame_text(self.labels, i, self.decisions.get(i))  # last: the frame is shown
         T_wc = self.traj.get(i)
         if T_wc is not None:
             cam = self.session.depth_camera
