@@ -16,7 +16,7 @@ from core.se3 import inv_T, make_T, project_to_rotation, rotation_angle_rad
 from core.uncertainty import point_to_plane_hessian as weighted_hessian
 
 from .config import ReconConfig
-from .preprocess import TrackingCloud, plane_to_frame
+from .preprocess import TrackingCloud, in_crop_box, plane_to_frame
 
 reg = o3d.pipelines.registration
 
@@ -348,12 +348,16 @@ class Tracker:
             return True
         T_ck = inv_T(T_kc)
         model = np.asarray(self.keyframes[kid].cloud.coarse.points) @ T_ck[:3, :3].T + T_ck[:3, 3]
-        x, y, z = model.T
-        box = ((z >= cfg.depth_min_m) & (z <= cfg.depth_max_m) & (x >= cfg.crop_x_m[0]) & (x <= cfg.crop_x_m[1])
-               & (y >= cfg.crop_y_m[0]) & (y <= cfg.crop_y_m[1]))
+        box = in_crop_box(*model.T, cfg)
         v = 2 * cfg.track_voxel_m
         violation = free_space_violation(seen, model[box], v / float(np.median(seen[:, 2])), 3 * v)
         return violation <= cfg.relocalise_max_violation
+
+    def _relocalisation_ok(self, cloud: TrackingCloud, kid: int, r: IcpResult) -> bool:
+        """Whether ``r`` (frame -> keyframe ``kid``, no prior) is an acceptable re-localisation:
+        relocalise_min_fitness, a well-constrained Hessian and the free-space check."""
+        return (self._good(r, self.cfg.relocalise_min_fitness) and r.eig_ratio >= self.cfg.degeneracy_ratio
+                and self._sees_map(cloud, kid, r.T_ts))
 
     def relocalise_candidates(self, T_prior: np.ndarray) -> list[int]:
         """The keyframes a failing frame is retried against: the relocalise_keyframes whose cameras
@@ -396,9 +400,7 @@ class Tracker:
             kf = self.keyframes[kid]
             for T_init in (inv_T(kf.T_wc) @ T_prior, np.eye(4)):
                 r = register(cloud, kf.cloud, T_init, None, cfg)
-                ok = (self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
-                      and self._sees_map(cloud, kid, r.T_ts))
-                if ok and (best is None or r.fitness > best.fitness):
+                if self._relocalisation_ok(cloud, kid, r) and (best is None or r.fitness > best.fitness):
                     best_kid, best = kid, r
         if best is not None:
             return best_kid, best
@@ -411,7 +413,6 @@ class Tracker:
         self._global_at, self.global_registrations = self._pos, self.global_registrations + 1
         T0 = global_register(cloud, self.keyframes[kid].cloud, cfg)
         r = register(cloud, self.keyframes[kid].cloud, T0, None, cfg)
-        if (self._good(r, cfg.relocalise_min_fitness) and r.eig_ratio >= cfg.degeneracy_ratio
-                and self._sees_map(cloud, kid, r.T_ts)):
+        if self._relocalisation_ok(cloud, kid, r):
             return kid, r
         return None, None

@@ -13,6 +13,14 @@ from core.repeatable import open3d_parallel
 from .config import ReconConfig
 
 
+def in_crop_box(x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, cfg: ReconConfig) -> np.ndarray:
+    """Mask of the camera-frame coordinates (any equal shapes, metres) inside the depth range and
+    the x/y pass-through box."""
+    return ((z_m >= cfg.depth_min_m) & (z_m <= cfg.depth_max_m)
+            & (x_m >= cfg.crop_x_m[0]) & (x_m <= cfg.crop_x_m[1])
+            & (y_m >= cfg.crop_y_m[0]) & (y_m <= cfg.crop_y_m[1]))
+
+
 def crop_depth(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> np.ndarray:
     """(H, W) depth in metres with readings outside the depth range or the x/y pass-through box
     (camera frame) set to 0. Returns a new float32 array."""
@@ -23,10 +31,7 @@ def crop_depth(depth_m: np.ndarray, cam: PinholeCamera, cfg: ReconConfig) -> np.
     v = (np.arange(cam.height_px, dtype=np.float32) - cam.cy_px) / cam.fy_px  # y / z per row
     x = depth_m * u[None, :]
     y = depth_m * v[:, None]
-    keep = ((depth_m >= cfg.depth_min_m) & (depth_m <= cfg.depth_max_m)
-            & (x >= cfg.crop_x_m[0]) & (x <= cfg.crop_x_m[1])
-            & (y >= cfg.crop_y_m[0]) & (y <= cfg.crop_y_m[1]))
-    return np.where(keep, depth_m, np.float32(0.0))
+    return np.where(in_crop_box(x, y, depth_m, cfg), depth_m, np.float32(0.0))
 
 
 def crop_raw_depth(raw: np.ndarray, depth_scale_m: float, cam: PinholeCamera,
