@@ -19,7 +19,7 @@ from pathlib import Path
 
 
 from benchmarks.common import REPO, peak_rss_mb, write_result  # noqa: E402
-from safag.data import per_class_subset
+from safag.data import per_class_subset, subset
 
 ABLATIONS = [  # (name, model overrides, what the paper compares)
     ("full (HyperS3, symmetry-aware, K=64, N_eq=36)", {}),
@@ -280,14 +280,13 @@ def diagnose(paths) -> tuple:
     sets = {s: load_npz(p) for s, p in val_set_paths().items()}
     train = load_npz(DATA_DIR / "train.npz")
 
-    def clsper_class_subset(d, k):
-        i = np.nonzero(d["cls"] == k)[0]
-        return {kk: (v[i] if hasattr(v, "shape") else [v[j] for j in i]) for kk, v in d.items()}
+    def class_subset(d, k):
+        return subset(d, np.nonzero(d["cls"] == k)[0])
 
     # 1. is the hinge side in the data? label: is the true free edge (+y) on the +y side of the frame
     # the points and camera give; a 50/50 coin by construction (hinge_plus_y) when nothing shows it
     def probe_xy(d):
-        d = clsper_class_subset(d, door)
+        d = class_subset(d, door)
         X, F = _hinge_features(d["points"])
         y = np.array([float(R[:, 1] @ f[:, 1] > 0) for R, f in zip(d["T_cp"][:, :3, :3], F)])
         return X, y
@@ -333,7 +332,7 @@ def diagnose(paths) -> tuple:
         model = models[str(p)]
         rec, lines = {}, []
         for split, d in sets.items():
-            dd = clsper_class_subset(d, door)
+            dd = class_subset(d, door)
             T, _ = evaluate.predict_dataset(model, dd, post=False)
             Tb = np.stack([obb_pose(x, "hinge_door") for x in dd["points"]])
             for who, TT in (("SAFAG", T), ("OBB", Tb)):
@@ -342,7 +341,7 @@ def diagnose(paths) -> tuple:
                 rec[f"hinge_door_{split}_{who}"] = {"rot_err_deg": float(e), "modes": m}
                 lines.append(f"| hinge_door | {split} | {who} | {e:.1f} | " + " | ".join(f"{100 * v:.0f}%" for v in m.values()) + " |")
         # what the annotation-free mirror loss charges at each equivalent (train doors, the model's planes)
-        dd = clsper_class_subset(train, door)
+        dd = class_subset(train, door)
         sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=False)
         pts = torch.tensor(dd["points"][:64][:, sel])
         R = torch.tensor(dd["T_cp"][:64, :3, :3], dtype=torch.float32)
@@ -353,7 +352,7 @@ def diagnose(paths) -> tuple:
             pairs = pair_scores_from_chamfer(mirror_chamfer(pp, mirror_axes(o["n1"], o["n2"])), model.cfg.chamfer_tau)
             axes = mirror_axes(o["n1"], o["n2"]).abs().argmax(1)  # part axis nearest each normal
         # how the candidates and their scores split between the two hinge sides (seen test doors)
-        dd = clsper_class_subset(sets["seen"], door)
+        dd = class_subset(sets["seen"], door)
         with torch.no_grad():
             o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))
         Rg = torch.tensor(dd["T_cp"][:, :3, :3], dtype=torch.float32)
@@ -372,7 +371,7 @@ def diagnose(paths) -> tuple:
         arows = []
         for split, d in sets.items():
             for cname in ("slider_lid", "slider_button"):
-                dd = clsper_class_subset(d, CLASS_NAMES.index(cname))
+                dd = class_subset(d, CLASS_NAMES.index(cname))
                 sel = np.random.default_rng(0).choice(dd["points"].shape[1], model.cfg.n_points, replace=dd["points"].shape[1] < model.cfg.n_points)
                 with torch.no_grad():
                     o = model(torch.tensor(dd["points"][:, sel]), torch.tensor(dd["cls"]))

@@ -251,10 +251,14 @@ def _classic_attempts(seed: int, cfg: DataConfig):
         _scene_attempt(cls, split, rng, cfg, None, min(cfg.views_per_scene, remaining))
 
 
+def subset(data: dict, idx: np.ndarray) -> dict:
+    """The samples ``idx`` (indices) of a dataset dict (arrays and lists alike)."""
+    return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
+
+
 def per_class_subset(data: dict, per_class: int) -> dict:
     """The first ``per_class`` samples of each class of a dataset dict (arrays and lists alike)."""
-    idx = np.concatenate([np.nonzero(data["cls"] == c)[0][:per_class] for c in np.unique(data["cls"])])
-    return {k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx]) for k, v in data.items()}
+    return subset(data, np.concatenate([np.nonzero(data["cls"] == c)[0][:per_class] for c in np.unique(data["cls"])]))
 
 
 def save_npz(path, data: dict) -> None:
