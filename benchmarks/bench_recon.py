@@ -480,6 +480,37 @@ def trajectory_errors(poses: list, gt: np.ndarray) -> dict:
             "rpe_m": error_stats(t)["rmse"], "rpe_deg": float(np.degrees(error_stats(r)["rmse"] or 0.0))}
 
 
+AGREEMENT = {"gap": 30, "every": 40, "voxel_m": 0.01, "depth_max_m": 3.0}  # pairs (i, i + 30), i = 0, 40, ...
+
+
+def agreement_inputs(s) -> tuple[list, np.ndarray]:
+    """Frame pairs for ``recon.depth_agreement`` (AGREEMENT) and their frames' depth points: every
+    pixel within 0.3 m to AGREEMENT's depth_max_m back-projected, at 1 cm voxels (camera frame)."""
+    import open3d as o3d
+
+    pairs = np.array([(i, i + AGREEMENT["gap"]) for i in range(0, len(s) - AGREEMENT["gap"], AGREEMENT["every"])])
+    points = [None] * len(s)
+    for k in np.unique(pairs):
+        d = s.read_depth_m(int(k))
+        d[(d < 0.3) | (d > AGREEMENT["depth_max_m"])] = 0.0
+        p, _ = s.depth_camera.back_project(d)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.astype(np.float64)))
+        points[k] = np.asarray(pc.voxel_down_sample(AGREEMENT["voxel_m"]).points)
+    return points, pairs
+
+
+def agreement_figures(points: list, pairs: np.ndarray, poses) -> dict:
+    """Medians of ``recon.depth_agreement`` over the pairs both of whose frames ``poses`` has."""
+    from recon.depth_agreement import depth_agreement
+
+    P = np.array([np.full((4, 4), np.nan) if T is None else np.asarray(T) for T in poses])
+    keep = pairs[~np.isnan(P[pairs[:, 0], 0, 0]) & ~np.isnan(P[pairs[:, 1], 0, 0])]
+    a = depth_agreement(points, P, keep, inlier_m=AGREEMENT["voxel_m"])
+    return {"agree_pairs": int(len(keep)), "agree_fitness": float(np.median(a["fitness"])),
+            "agree_moved_m": float(np.median(a["moved_m"])),
+            "agree_moved_deg": float(np.degrees(np.median(a["moved_rad"])))}
+
+
 def insitu_rows(root: Path, label: str, baselines: bool) -> list[dict]:
     """Ours (the in-situ profile, `long_worker` in its own process) and the baselines
     (benchmarks/recon_baselines.py, their tuned settings) on the session at ``root``."""
@@ -489,19 +520,24 @@ def insitu_rows(root: Path, label: str, baselines: bool) -> list[dict]:
 
     s = Session.load(root)
     gt = s.gt_T_wc()
+    points, pairs = agreement_inputs(s)
+    rows = [{"session": label, "method": "reference poses (the session's)", "frames": len(s),
+             "ms_per_frame": None, "posed": len(s), "ate_m": None, "rpe_m": None, "rpe_deg": None,
+             **agreement_figures(points, pairs, list(gt))}]
     r = long_session(root, scene="in-situ")
     traj = json.loads((root / "recon" / "trajectory.json").read_text())
     ours = [None if f["T_wc"] is None else np.array(f["T_wc"]) for f in traj["frames"]]
-    rows = [{"session": label, "method": "ours (recon --scene in-situ)", "frames": len(s),
+    rows += [{"session": label, "method": "ours (recon --scene in-situ)", "frames": len(s),
              "ms_per_frame": 1000 * r["wall_s"] / len(s), "peak_rss_mb": r["peak_rss_mb"],
              "frame_ratio": r["frame_ratio"], "frame_cpu_ratio": r["frame_cpu_ratio"],
-             **trajectory_errors(ours, gt)}]
+             **trajectory_errors(ours, gt), **agreement_figures(points, pairs, ours)}]
     if baselines:
         from benchmarks.recon_baselines import run_baselines
 
         for name, b in run_baselines(root).items():
             rows.append({"session": label, "method": name, "frames": len(s), "ms_per_frame": b["ms_per_frame"],
-                         "failures": b["failures"], "settings": b["settings"], **trajectory_errors(b["poses"], gt)})
+                         "failures": b["failures"], "settings": b["settings"], **trajectory_errors(b["poses"], gt),
+                         **agreement_figures(points, pairs, b["poses"])})
     return rows
 
 
@@ -525,19 +561,36 @@ def insitu_report(rows: list[dict], wall_s: float, real: Path | None) -> str:
              + " Every method on the same frames; ATE: rigid alignment (no scale), RMSE over the frames it posed; "
              "RPE: 1-frame steps, RMSE. ms/frame: wall time of the whole run over its frames on this loaded "
              "2-core machine (ours: tracking, loop closure, fusion, refinement and pose check; the baselines: "
-             "their odometry only). Baseline settings and how they were tuned: docs/recon_baselines.md.", "",
-             "| session | method | posed / frames | ATE mm (max) | RPE mm / deg | ms/frame | peak MB |",
-             "|---|---|---|---|---|---|---|"]
+             "their odometry only). Baseline settings and how they were tuned: docs/recon_baselines.md. "
+             f"Depth agreement (recon.depth_agreement; no truth needed, so the reference poses get a row too): "
+             f"frame pairs (i, i + {AGREEMENT['gap']}) for i = 0, {AGREEMENT['every']}, ..., each frame's depth "
+             f"0.3-{AGREEMENT['depth_max_m']:.0f} m at {1000 * AGREEMENT['voxel_m']:.0f} mm voxels; the median over "
+             f"the pairs of the share of frame i + {AGREEMENT['gap']}'s points within {1000 * AGREEMENT['voxel_m']:.0f} "
+             "mm of frame i's at the trajectory's relative pose, and of how far point-to-plane ICP moves that pose "
+             "(0: the trajectory and the depth agree).", "",
+             "| session | method | posed / frames | ATE mm (max) | RPE mm / deg | depth agreement: fitness, ICP move mm / deg "
+             "| ms/frame | peak MB |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['session']} | {r['method']} | {r['posed']}/{r['frames']} | {mm(r['ate_m'])} "
-                     f"({mm(r.get('ate_max_m'))}) | {mm(r['rpe_m'])} / {r['rpe_deg'] or 0:.3f} | "
-                     f"{r['ms_per_frame']:.0f} | {peak(r)} |")
+        rpe = "-" if r["rpe_m"] is None else f"{mm(r['rpe_m'])} / {r['rpe_deg'] or 0:.3f}"
+        agree = (f"{r['agree_fitness']:.3f}, {1000 * r['agree_moved_m']:.1f} / {r['agree_moved_deg']:.2f}"
+                 if r.get("agree_fitness") is not None else "-")
+        ms = "-" if r["ms_per_frame"] is None else f"{r['ms_per_frame']:.0f}"
+        ate_txt = "-" if r["ate_m"] is None else f"{mm(r['ate_m'])} ({mm(r.get('ate_max_m'))})"
+        lines.append(f"| {r['session']} | {r['method']} | {r['posed']}/{r['frames']} | {ate_txt} | {rpe} | {agree} "
+                     f"| {ms} | {peak(r)} |")
     ours = {r["session"]: r for r in rows if r["method"].startswith("ours")}
     verdict = []
     for sess, target in (("synthetic", 10), ("real", 20)):
         if sess in ours and ours[sess]["ate_m"] is not None:
             a = 1000 * ours[sess]["ate_m"]
             verdict.append(f"{sess} ATE {a:.1f} mm: target <= {target} mm {'met' if a <= target else 'MISSED'}")
+    ref = {r["session"]: r for r in rows if r["method"].startswith("reference") and r.get("agree_fitness") is not None}
+    if "real" in ref and "real" in ours:
+        verdict.append(f"on the real sequence the reference poses themselves disagree with the depth by a median "
+                       f"{1000 * ref['real']['agree_moved_m']:.1f} mm / {ref['real']['agree_moved_deg']:.2f} deg over "
+                       f"{AGREEMENT['gap']} frames (ours {1000 * ours['real']['agree_moved_m']:.1f} mm / "
+                       f"{ours['real']['agree_moved_deg']:.2f} deg), so an ATE against them is bounded by their error")
     lines += ["", "Verdict: " + "; ".join(verdict) + f". Wall time of the section: {wall_s / 60:.1f} min."]
     return "\n".join(lines)
 
