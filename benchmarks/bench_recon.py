@@ -567,7 +567,8 @@ def insitu_report(rows: list[dict], wall_s: float, real: Path | None) -> str:
              f"0.3-{AGREEMENT['depth_max_m']:.0f} m at {1000 * AGREEMENT['voxel_m']:.0f} mm voxels; the median over "
              f"the pairs of the share of frame i + {AGREEMENT['gap']}'s points within {1000 * AGREEMENT['voxel_m']:.0f} "
              "mm of frame i's at the trajectory's relative pose, and of how far point-to-plane ICP moves that pose "
-             "(0: the trajectory and the depth agree).", "",
+             "(0: the trajectory and the depth agree). It favours ICP-based trajectories, which minimise a "
+             "similar cost: it shows whether the reference is consistent with the depth, not that ours is right.", "",
              "| session | method | posed / frames | ATE mm (max) | RPE mm / deg | depth agreement: fitness, ICP move mm / deg "
              "| ms/frame | peak MB |",
              "|---|---|---|---|---|---|---|---|"]
