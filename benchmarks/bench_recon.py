@@ -494,7 +494,7 @@ def agreement_inputs(s) -> tuple[list, np.ndarray]:
         d = s.read_depth_m(int(k))
         d[(d < 0.3) | (d > AGREEMENT["depth_max_m"])] = 0.0
         p, _ = s.depth_camera.back_project(d)
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.astype(np.float64)))
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))  # back_project gives float64
         points[k] = np.asarray(pc.voxel_down_sample(AGREEMENT["voxel_m"]).points)
     return points, pairs
 

@@ -25,8 +25,8 @@ def depth_agreement(points_c: list, T_wc: np.ndarray, pairs, inlier_m: float = 0
     Returns ``fitness`` (K,): the share of frame j's points within ``inlier_m`` of one of frame i's
     at the trajectory's pose; ``moved_m`` (K,) and ``moved_rad`` (K,): the translation and rotation
     of the correction ICP (point-to-plane, Tukey k = ``inlier_m``, pairs within ``icp_max_dist_m``,
-    normals over ``normal_radius_m``, 30 iterations) makes to that pose: near zero where the trajectory and the
-    depth agree."""
+    normals over ``normal_radius_m``, 30 iterations) makes to that pose: near zero where the
+    trajectory and the depth agree."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
